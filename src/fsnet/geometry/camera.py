@@ -1,0 +1,166 @@
+"""Pinhole camera: intrinsics, back-projection of depth maps and projection of points.
+
+Pixel conventions: ``depth_to_points`` returns pixel indices as (row, col) (array indexing), while
+``project_points`` returns image coordinates (u, v) = (col, row), both with the centre of pixel
+(row, col) at integer coordinates, as the NOCS code does. So projecting the points of pixel (r, c) gives
+(u, v) = (c, r).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
+from fsnet.geometry.rotation import _check_vectors, _require_float
+
+ArrayLike = np.ndarray | torch.Tensor
+
+
+def intrinsics_matrix(fx: float | torch.Tensor, fy: float | torch.Tensor, cx: float | torch.Tensor,
+                      cy: float | torch.Tensor, dtype: torch.dtype | None = None,
+                      device: torch.device | str | None = None) -> torch.Tensor:
+    """The pinhole intrinsics matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].
+
+    Args:
+        fx, fy: focal lengths in pixels (> 0); floats or (...) tensors for a batch of cameras.
+        cx, cy: principal point in pixels (u = column, v = row).
+        dtype: floating dtype (default: torch's default dtype).
+        device: device of the result.
+
+    Returns:
+        (3, 3), or (..., 3, 3) for tensor arguments.
+    """
+    dtype = dtype or torch.get_default_dtype()
+    vals = [torch.as_tensor(v, dtype=dtype, device=device) for v in (fx, fy, cx, cy)]
+    try:
+        fx_t, fy_t, cx_t, cy_t = torch.broadcast_tensors(*vals)
+    except RuntimeError:
+        raise ValueError(f"fx, fy, cx, cy shapes {[tuple(v.shape) for v in vals]} do not broadcast") from None
+    if bool((fx_t <= 0).any()) or bool((fy_t <= 0).any()):
+        raise ValueError(f"focal lengths must be > 0, got fx={fx}, fy={fy}")
+    zero, one = torch.zeros_like(fx_t), torch.ones_like(fx_t)
+    return torch.stack([fx_t, zero, cx_t, zero, fy_t, cy_t, zero, zero, one], dim=-1).reshape(
+        *fx_t.shape, 3, 3)
+
+
+def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None = None,
+                         device: torch.device | str | None = None) -> torch.Tensor:
+    """Intrinsics matrix from a mapping with keys fx, fy, cx, cy (e.g. ``NOCS_REAL_INTRINSICS``).
+
+    Extra keys (width, height) are ignored.
+
+    Returns:
+        (3, 3) intrinsics.
+    """
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in params]
+    if missing:
+        raise ValueError(f"intrinsics dict: missing keys {missing}; got keys {sorted(params)}")
+    return intrinsics_matrix(params["fx"], params["fy"], params["cx"], params["cy"], dtype=dtype,
+                             device=device)
+
+
+def nocs_real_intrinsics(dtype: torch.dtype | None = None,
+                         device: torch.device | str | None = None) -> torch.Tensor:
+    """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``."""
+    return intrinsics_from_dict(NOCS_REAL_INTRINSICS, dtype=dtype, device=device)
+
+
+def _check_intrinsics(K: object, name: str = "K") -> torch.Tensor:
+    K = torch.as_tensor(K) if isinstance(K, np.ndarray) else K
+    K = _require_float(K, name)
+    if K.ndim < 2 or tuple(K.shape[-2:]) != (3, 3):
+        raise ValueError(f"{name}: expected shape (3, 3) or (..., 3, 3), got {tuple(K.shape)}")
+    last = K[..., 2, :]
+    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+    if not torch.allclose(last, expected.expand_as(last)):
+        # A transposed K puts (cx, cy, 1) in its last row; catch that here rather than get garbage.
+        raise ValueError(f"{name}: last row must be [0, 0, 1] (is K transposed?), got {last.tolist()}")
+    return K
+
+
+def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = None,
+                    depth_scale: float = DEPTH_UNIT_M,
+                    dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Back-project a depth map to 3D points in the camera frame.
+
+    A pixel (row, col) with depth z (metres) gives X = z K^-1 [col, row, 1]^T. Depth 0 (and negative or
+    non-finite values of a float map) means "missing" and is skipped.
+
+    Args:
+        depth: (H, W) depth map, numpy or torch; NOCS PNGs are uint16 millimetres.
+        K: (3, 3) intrinsics (pixels), numpy or torch.
+        mask: optional (H, W) bool; only pixels where it is True are used.
+        depth_scale: metres per depth unit (0.001 for millimetre PNGs; 1.0 for a map in metres).
+        dtype: floating dtype of ``points`` (default: K's dtype when K is a float tensor, else torch's
+            default dtype).
+
+    Returns:
+        points: (N, 3) metres, camera frame (x right, y down, z forward), in row-major pixel order.
+        pixels: (N, 2) int64 (row, col) of each point.
+    """
+    if isinstance(depth, np.ndarray):
+        # torch has no comparison kernels for uint16; go through float64 (exact for 16-bit ints).
+        depth_t = torch.from_numpy(np.asarray(depth, dtype=np.float64))
+    elif isinstance(depth, torch.Tensor):
+        depth_t = depth.to(torch.float64) if depth.dtype != torch.float64 else depth
+    else:
+        raise ValueError(f"depth: expected a numpy array or torch tensor, got {type(depth).__name__}")
+    if depth_t.ndim != 2:
+        raise ValueError(f"depth: expected shape (H, W), got {tuple(depth_t.shape)}")
+    K_in = K
+    K = _check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
+    if K.ndim != 2:
+        raise ValueError(f"K: expected shape (3, 3), got {tuple(K.shape)}")
+    if dtype is None:
+        dtype = K.dtype if isinstance(K_in, torch.Tensor) else torch.get_default_dtype()
+    if not dtype.is_floating_point:
+        raise ValueError(f"dtype: expected a floating dtype, got {dtype}")
+    if not depth_scale > 0:
+        raise ValueError(f"depth_scale: expected > 0 metres per unit, got {depth_scale}")
+    device = depth_t.device
+    valid = torch.isfinite(depth_t) & (depth_t > 0)
+    if mask is not None:
+        mask_t = torch.from_numpy(np.asarray(mask)) if isinstance(mask, np.ndarray) else mask
+        if not isinstance(mask_t, torch.Tensor) or mask_t.dtype != torch.bool:
+            got = mask_t.dtype if isinstance(mask_t, torch.Tensor) else type(mask).__name__
+            raise ValueError(f"mask: expected a bool (H, W) array, got {got}")
+        if mask_t.shape != depth_t.shape:
+            raise ValueError(
+                f"mask: expected shape {tuple(depth_t.shape)} like depth, got {tuple(mask_t.shape)}")
+        valid = valid & mask_t.to(device)
+    pixels = valid.nonzero()  # (N, 2) row-major (row, col)
+    z = depth_t[pixels[:, 0], pixels[:, 1]] * depth_scale
+    # Homogeneous pixel (u, v, 1) = (col, row, 1); solve K x = p in float64 for accuracy, then cast.
+    uv1 = torch.stack([pixels[:, 1].to(torch.float64), pixels[:, 0].to(torch.float64),
+                       torch.ones_like(z)], dim=-1)
+    K_inv = torch.linalg.inv(K.to(device=device, dtype=torch.float64))
+    points = (uv1 @ K_inv.T) * z.unsqueeze(-1)
+    return points.to(dtype), pixels
+
+
+def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Project camera-frame points to pixel coordinates.
+
+    Points must lie in front of the camera (z > 0); z = 0 gives inf, which is left to the caller.
+
+    Args:
+        points: (..., N, 3) metres, camera frame.
+        K: (3, 3) or (..., 3, 3) intrinsics (pixels), broadcastable with the batch dims of points.
+
+    Returns:
+        (..., N, 2) pixel coordinates (u, v) = (column, row), in points' dtype.
+    """
+    points = _check_vectors(points, "points")
+    if points.ndim < 2:
+        raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
+    K = _check_intrinsics(K).to(dtype=points.dtype, device=points.device)
+    try:
+        p = points @ K.transpose(-1, -2)
+    except RuntimeError:
+        raise ValueError(
+            f"K {tuple(K.shape)} does not broadcast with points {tuple(points.shape)}"
+        ) from None
+    return p[..., :2] / p[..., 2:3]
