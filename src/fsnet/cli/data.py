@@ -1,0 +1,281 @@
+"""``fsnet-data``: check and preview datasets in the NOCS folder layout.
+
+Examples::
+
+    fsnet-data check data/NOCS                   # every frame of train and test
+    fsnet-data check data/NOCS --split test
+    fsnet-data preview data/NOCS --split test --frames 0 1 2 --out previews/
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TextIO
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from fsnet.constants import CATEGORIES, MASK_BACKGROUND, NUM_CATEGORIES, category_name
+from fsnet.data.components.nocs_layout import (
+    DATASET_CARD,
+    DEFAULT_BBOX_TOL_PX,
+    DEFAULT_ROT_TOL,
+    SPLITS,
+    NocsFrame,
+    NocsLayout,
+    atomic_write_files,
+    check_frame,
+    decode_color,
+    decode_depth,
+    decode_mask,
+    read_png,
+)
+
+
+def _splits(choice: str) -> tuple[str, ...]:
+    return SPLITS if choice == "all" else (choice,)
+
+
+# --------------------------------------------------------------------------------------------- check
+
+
+def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int = DEFAULT_BBOX_TOL_PX,
+              rot_tol: float = DEFAULT_ROT_TOL, progress: bool | None = None,
+              out: TextIO | None = None) -> int:
+    """Check a NOCS-layout folder and print one ``<file>: <what is wrong>`` line per problem and a summary.
+
+    Args:
+        root: dataset root (holding ``Real/`` and ``obj_models/``).
+        splits: which splits to check.
+        bbox_tol: pixels a label box may lie from its mask's extent.
+        rot_tol: tolerance of the rotation checks.
+        progress: show a tqdm bar on stderr (None: only on a terminal).
+        out: where to print (default stdout).
+
+    Returns:
+        1 when any problem was found, 0 otherwise.
+    """
+    out = out if out is not None else sys.stdout
+    problems = 0
+
+    def emit(line: str) -> None:
+        nonlocal problems
+        problems += 1
+        tqdm.write(line, file=out)
+
+    summaries = []
+    try:
+        layout = NocsLayout(root)
+    except FileNotFoundError as err:
+        emit(str(err))
+        layout = None
+    if layout is not None:
+        try:
+            layout.dataset_card()
+        except ValueError as err:
+            emit(str(err))
+        for split in splits:
+            try:
+                frames = layout.split_frames(split)
+            except (FileNotFoundError, ValueError) as err:
+                emit(str(err))
+                continue
+            where = layout.list_path(split) or layout.real_dir / split
+            if not frames:
+                emit(f"{where}: no frames for split {split!r}")
+                continue
+            seen: set[str] = set()
+            counts = np.zeros(NUM_CATEGORIES, dtype=np.int64)
+            with_coord = 0
+            for frame in tqdm(frames, desc=f"check {split}", unit="frame", file=sys.stderr,
+                              disable=None if progress is None else not progress, leave=False):
+                if frame.name in seen:
+                    emit(f"{where}: frame {frame.name} listed twice")
+                    continue
+                seen.add(frame.name)
+                result = check_frame(frame, bbox_tol=bbox_tol, rot_tol=rot_tol)
+                for line in result.problems:
+                    emit(line)
+                counts += result.class_counts
+                with_coord += result.has_coord
+            per_class = ", ".join(f"{name} {n}" for name, n in zip(CATEGORIES, counts.tolist(), strict=True))
+            summaries.append(f"  {split}: {len(seen)} frames ({with_coord} with a NOCS map), "
+                             f"{int(counts.sum())} labelled instances: {per_class}")
+    print(f"checked {root} ({', '.join(splits)})", file=out)
+    for line in summaries:
+        print(line, file=out)
+    print(f"{problems} problem{'s' if problems != 1 else ''}" if problems else "no problems", file=out)
+    return 1 if problems else 0
+
+
+# --------------------------------------------------------------------------------------------- preview
+
+
+def _panel_text(panel: np.ndarray, text: str) -> np.ndarray:
+    h = panel.shape[0]
+    scale = max(0.3, h / 480.0)
+    cv2.putText(panel, text, (4, int(18 * scale) + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (255, 255, 255),
+                1, cv2.LINE_AA)
+    return panel
+
+
+def _blank(hw: tuple[int, int], text: str) -> np.ndarray:
+    return _panel_text(np.full((*hw, 3), 64, dtype=np.uint8), text)
+
+
+def _instance_palette() -> np.ndarray:
+    """(256, 3) uint8 BGR: well separated hues per instance id (golden-ratio steps), background black."""
+    hue = (np.arange(256) * 0.618033988749895 % 1.0 * 180).astype(np.uint8)
+    hsv = np.stack([hue, np.full(256, 220, np.uint8), np.full(256, 255, np.uint8)], axis=1)[:, None]
+    palette = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[:, 0]
+    palette[MASK_BACKGROUND] = 0
+    return palette
+
+
+def depth_colormap(depth_mm: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 mm -> (H, W, 3) uint8 BGR (turbo between the 2nd and 98th percentile; 0 mm black)."""
+    valid = depth_mm > 0
+    out = np.zeros((*depth_mm.shape, 3), dtype=np.uint8)
+    if valid.any():
+        lo, hi = np.percentile(depth_mm[valid], [2, 98])
+        scaled = np.clip((depth_mm.astype(np.float32) - lo) / max(hi - lo, 1.0), 0, 1)
+        colored = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+        out[valid] = colored[valid]
+    return out
+
+
+def _coord_panel(raw: np.ndarray) -> np.ndarray:
+    """The NOCS map as stored (already BGR colours); refuses anything but 8-bit colour."""
+    if raw.ndim != 3 or raw.shape[2] not in (3, 4) or raw.dtype != np.uint8:
+        raise ValueError("not an 8-bit colour NOCS map")
+    return np.ascontiguousarray(raw[..., :3])
+
+
+def render_preview(frame: NocsFrame) -> np.ndarray:
+    """Colour (with label boxes), depth (colormapped), mask (a colour per instance) and NOCS map side by side.
+
+    Returns:
+        (H, 4 W, 3) uint8 BGR; missing or unreadable files show as a grey panel saying so.
+    """
+    raws: dict[str, np.ndarray | str] = {}
+    for kind in ("color", "depth", "mask", "coord"):
+        try:
+            raws[kind] = read_png(frame.path(kind))
+        except FileNotFoundError:
+            raws[kind] = "missing"
+        except ValueError:
+            raws[kind] = "unreadable"
+    shapes = [r.shape[:2] for r in raws.values() if isinstance(r, np.ndarray)]
+    if not shapes:
+        raise FileNotFoundError(f"{frame.prefix}: no image of the frame could be read")
+    hw = shapes[0]
+
+    def panel(kind: str, make) -> np.ndarray:
+        raw = raws[kind]
+        if isinstance(raw, str):
+            return _blank(hw, f"{kind} {raw}")
+        try:
+            image = make(raw)
+        except ValueError:
+            return _blank(hw, f"{kind} bad format")
+        if image.shape[:2] != hw:
+            image = cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_NEAREST)
+            _panel_text(image, f"{kind} resized")
+        return image
+
+    color = panel("color", lambda raw: np.ascontiguousarray(decode_color(raw)[..., ::-1]))
+    if not isinstance(raws["color"], str):
+        try:
+            label = frame.load_label(complete=False)
+        except Exception:  # the preview still helps when the label is broken; `check` says why
+            label = None
+        if label is not None:
+            for (y1, x1, y2, x2), cid in zip(np.asarray(label["bboxes"]).astype(int),
+                                              np.asarray(label["class_ids"]).astype(int), strict=True):
+                cv2.rectangle(color, (x1, y1), (x2 - 1, y2 - 1), (0, 255, 0), 1)
+                cv2.putText(color, category_name(cid), (x1 + 2, max(y1 + 10, 10)), cv2.FONT_HERSHEY_SIMPLEX,
+                            0.35, (0, 255, 0), 1, cv2.LINE_AA)
+    depth = panel("depth", lambda raw: depth_colormap(decode_depth(raw)))
+    palette = _instance_palette()
+    mask = panel("mask", lambda raw: palette[decode_mask(raw)])
+    coord = panel("coord", _coord_panel)
+    return np.concatenate([color, depth, mask, coord], axis=1)
+
+
+def run_preview(root: str | Path, split: str, frame_indices: list[int], out_dir: str | Path) -> list[Path]:
+    """Write one preview PNG per frame index (into ``split_frames(split)``) to ``out_dir``.
+
+    Returns:
+        The written paths, named after the frames (``test_scene_1_0000.png``).
+    """
+    layout = NocsLayout(root)
+    frames = layout.split_frames(split)
+    bad = [i for i in frame_indices if not -len(frames) <= i < len(frames)]
+    if bad:
+        raise ValueError(f"frame index(es) {bad} out of range: split {split!r} has {len(frames)} frames")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i in frame_indices:
+        frame = frames[i]
+        ok, buf = cv2.imencode(".png", render_preview(frame))
+        if not ok:  # pragma: no cover - an 8-bit BGR image always encodes
+            raise RuntimeError("cv2 could not encode the preview")
+        path = out_dir / f"{frame.name.replace('/', '_')}.png"
+        atomic_write_files([(path, buf.tobytes())])
+        written.append(path)
+    return written
+
+
+# --------------------------------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``fsnet-data`` argument parser."""
+    parser = argparse.ArgumentParser(prog="fsnet-data", description="Check and preview NOCS-layout datasets "
+                                     "(NOCS-REAL and the synthetic data fsnet generates).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    check = sub.add_parser("check", help="verify every frame of a NOCS-layout folder",
+                           description="Verify files, image sizes and dtypes, masks against meta, labels "
+                           "against masks, and that the models exist. Prints one '<file>: <problem>' line "
+                           f"per problem and a summary; exits 1 on problems. Also reads {DATASET_CARD} "
+                           "if present.")
+    check.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
+    check.add_argument("--split", choices=(*SPLITS, "all"), default="all")
+    check.add_argument("--bbox-tol", type=int, default=DEFAULT_BBOX_TOL_PX,
+                       help="pixels a label box may differ from its mask's extent (default %(default)s)")
+    check.add_argument("--rot-tol", type=float, default=DEFAULT_ROT_TOL,
+                       help="tolerance of |R^T R - I| and |det R - 1| (default %(default)s)")
+    check.add_argument("--no-progress", action="store_true", help="no progress bar")
+    preview = sub.add_parser("preview", help="write colour | depth | mask | NOCS previews of some frames")
+    preview.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
+    preview.add_argument("--split", choices=SPLITS, default="test")
+    preview.add_argument("--frames", type=int, nargs="+", default=[0],
+                         help="frame indices in the split list (default: 0)")
+    preview.add_argument("--out", type=Path, required=True, help="output folder")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``fsnet-data``; returns the exit code (2 on usage errors)."""
+    args = build_parser().parse_args(argv)
+    if args.command == "check":
+        if args.bbox_tol < 0 or args.rot_tol <= 0:
+            print("fsnet-data: error: --bbox-tol must be >= 0 and --rot-tol > 0", file=sys.stderr)
+            return 2
+        return run_check(args.root, _splits(args.split), args.bbox_tol, args.rot_tol,
+                         progress=False if args.no_progress else None)
+    try:
+        for path in run_preview(args.root, args.split, args.frames, args.out):
+            print(path)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"fsnet-data: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
