@@ -1,0 +1,234 @@
+"""3D boxes (NOCS corner order), rigid/similarity transforms, and 2D boxes from masks.
+
+A 3D box is described as in the NOCS code: a size (x, y, z extents, metres, canonical frame) and a 4x4
+transform ``RT`` whose rotation block may carry a scale (``RT[:3, :3] = s R``). The box is always
+``RT`` applied to ``box_corners(size)``.
+
+2D boxes are ``(y1, x1, y2, x2)`` pixel indices with ``y2``/``x2`` exclusive (last index + 1), the
+convention of the NOCS ``*_label.pkl`` files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from fsnet.geometry.camera import project_points
+
+# Sign of (x, y, z) of each corner, in the order of the NOCS ``get_3d_bbox``. The order matters: the
+# legacy NOCS IoU compares corner k of one box with corner k of the other.
+_CORNER_SIGNS: tuple[tuple[float, float, float], ...] = (
+    (+1.0, +1.0, +1.0),
+    (+1.0, +1.0, -1.0),
+    (-1.0, +1.0, +1.0),
+    (-1.0, +1.0, -1.0),
+    (+1.0, -1.0, +1.0),
+    (+1.0, -1.0, -1.0),
+    (-1.0, -1.0, +1.0),
+    (-1.0, -1.0, -1.0),
+)
+
+# Pairs of corner indices that differ in exactly one sign: 4 edges along z, 4 along x, 4 along y.
+_EDGES: tuple[tuple[int, int], ...] = (
+    (0, 1), (2, 3), (4, 5), (6, 7),
+    (0, 2), (1, 3), (4, 6), (5, 7),
+    (0, 4), (1, 5), (2, 6), (3, 7),
+)
+
+
+def _as_float_tensor(x) -> torch.Tensor:
+    t = torch.as_tensor(x)
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    return t
+
+
+def _check_trailing(t: torch.Tensor, trailing: tuple[int, ...], name: str, what: str) -> None:
+    n = len(trailing)
+    if t.dim() < n or tuple(t.shape[t.dim() - n:]) != trailing:
+        raise ValueError(f"{name}: expected shape {what}, got {tuple(t.shape)}")
+
+
+def corner_signs(dtype: torch.dtype = torch.float32, device=None) -> torch.Tensor:
+    """Signs of the 8 box corners in NOCS order.
+
+    Returns:
+        (8, 3) tensor of +-1; corner k of a box of size ``s`` is ``corner_signs()[k] * s / 2``.
+    """
+    return torch.tensor(_CORNER_SIGNS, dtype=dtype, device=device)
+
+
+def box_corners(size) -> torch.Tensor:
+    """Corners of boxes centred at the origin, in NOCS order.
+
+    With ``(a, b, c) = size / 2`` the corners are (+a,+b,+c), (+a,+b,-c), (-a,+b,+c), (-a,+b,-c),
+    (+a,-b,+c), (+a,-b,-c), (-a,-b,+c), (-a,-b,-c).
+
+    Args:
+        size: (..., 3) box extents along x, y, z (any length unit; metres in fsnet).
+
+    Returns:
+        (..., 8, 3) corners, same unit and dtype as ``size``.
+    """
+    size = _as_float_tensor(size)
+    _check_trailing(size, (3,), "size", "(..., 3)")
+    signs = corner_signs(size.dtype, size.device)
+    return signs * (0.5 * size).unsqueeze(-2)
+
+
+def box_edges() -> torch.Tensor:
+    """The 12 edges of a box as pairs of indices into ``box_corners`` (for drawing).
+
+    Returns:
+        (12, 2) int64 tensor.
+    """
+    return torch.tensor(_EDGES, dtype=torch.int64)
+
+
+def transform_points(points, RT) -> torch.Tensor:
+    """Apply homogeneous 4x4 transforms to 3D points, dividing by w like the NOCS code.
+
+    Args:
+        points: (..., N, 3) points.
+        RT: (..., 4, 4) transforms; leading dims broadcast with those of ``points``.
+
+    Returns:
+        (..., N, 3) transformed points ``(RT @ [p; 1])[:3] / (RT @ [p; 1])[3]``.
+    """
+    points = _as_float_tensor(points)
+    RT = _as_float_tensor(RT)
+    _check_trailing(points, (3,), "points", "(..., N, 3)")
+    if points.dim() < 2:
+        raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
+    _check_trailing(RT, (4, 4), "RT", "(..., 4, 4)")
+    dtype = torch.promote_types(points.dtype, RT.dtype)
+    points, RT = points.to(dtype), RT.to(dtype)
+    hom = points @ RT[..., :3, :3].transpose(-1, -2) + RT[..., None, :3, 3]
+    w = points @ RT[..., 3, :3].unsqueeze(-1) + RT[..., 3, 3, None, None]
+    return hom / w
+
+
+def make_rt(R, t, scale=None) -> torch.Tensor:
+    """Build 4x4 similarity transforms ``[[s R, t], [0, 1]]``.
+
+    Args:
+        R: (..., 3, 3) rotations.
+        t: (..., 3) translations (metres).
+        scale: (...) scale factors, or None for 1.
+
+    Returns:
+        (..., 4, 4) transforms; leading dims are the broadcast of those of the inputs.
+    """
+    R = _as_float_tensor(R)
+    t = _as_float_tensor(t)
+    _check_trailing(R, (3, 3), "R", "(..., 3, 3)")
+    _check_trailing(t, (3,), "t", "(..., 3)")
+    dtype = torch.promote_types(R.dtype, t.dtype)
+    lead = [R.shape[:-2], t.shape[:-1]]
+    if scale is not None:
+        scale = _as_float_tensor(scale)
+        dtype = torch.promote_types(dtype, scale.dtype)
+        lead.append(scale.shape)
+    batch = torch.broadcast_shapes(*lead)
+    M = R.to(dtype).expand(*batch, 3, 3)
+    if scale is not None:
+        M = M * scale.to(dtype).expand(batch)[..., None, None]
+    RT = torch.zeros(*batch, 4, 4, dtype=dtype, device=R.device)
+    RT[..., :3, :3] = M
+    RT[..., :3, 3] = t.to(dtype).expand(*batch, 3)
+    RT[..., 3, 3] = 1.0
+    return RT
+
+
+def box_corners_in_camera(RT, size) -> torch.Tensor:
+    """Corners of boxes placed by ``RT``.
+
+    Args:
+        RT: (..., 4, 4) object-to-camera transforms (rotation block may include a scale).
+        size: (..., 3) box extents in the object frame (before the scale in ``RT``).
+
+    Returns:
+        (..., 8, 3) corners in the camera frame, NOCS order.
+    """
+    return transform_points(box_corners(size), RT)
+
+
+def project_box(RT, size, K) -> torch.Tensor:
+    """Project the corners of boxes into the image.
+
+    Args:
+        RT: (..., 4, 4) object-to-camera transforms (metres).
+        size: (..., 3) box extents in the object frame.
+        K: (3, 3) or (..., 3, 3) camera intrinsics (pixels).
+
+    Returns:
+        (..., 8, 2) pixel coordinates (u, v) of the corners, NOCS order; draw with ``box_edges()``.
+    """
+    return project_points(box_corners_in_camera(RT, size), K)
+
+
+def _as_2d_mask(mask, name: str) -> torch.Tensor:
+    if isinstance(mask, np.ndarray):
+        mask = np.ascontiguousarray(mask)  # torch refuses negative strides (flipped views)
+    m = torch.as_tensor(mask)
+    if m.dim() != 2:
+        raise ValueError(f"{name}: expected a (H, W) image, got shape {tuple(m.shape)}")
+    return m
+
+
+def _first_last(any_along: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """First index and last index + 1 of True along the last dim of a (K, L) bool tensor."""
+    L = any_along.shape[-1]
+    idx = torch.arange(L, device=any_along.device)
+    first = torch.where(any_along, idx, L).amin(-1)
+    last = torch.where(any_along, idx, -1).amax(-1) + 1
+    return first, last
+
+
+def box_2d_from_mask(mask) -> tuple[int, int, int, int]:
+    """Tight 2D box of a binary mask, NOCS style.
+
+    Args:
+        mask: (H, W) bool (or 0/1) mask, torch or numpy.
+
+    Returns:
+        ``(y1, x1, y2, x2)`` ints with ``y2``, ``x2`` exclusive (last row/column index + 1).
+
+    Raises:
+        ValueError: if the mask is not 2D or has no True pixel.
+    """
+    m = _as_2d_mask(mask, "mask")
+    if m.dtype != torch.bool:
+        m = m != 0
+    rows, cols = m.any(1), m.any(0)
+    if not bool(rows.any()):
+        raise ValueError("mask: empty (no True pixel), it has no 2D box")
+    (y1,), (y2,) = _first_last(rows[None])
+    (x1,), (x2,) = _first_last(cols[None])
+    return int(y1), int(x1), int(y2), int(x2)
+
+
+def boxes_from_instance_mask(mask, ids) -> torch.Tensor:
+    """Tight 2D boxes of several instances of an instance-id image.
+
+    Args:
+        mask: (H, W) integer image of instance ids (NOCS: 255 is background).
+        ids: (K,) instance ids to box.
+
+    Returns:
+        (K, 4) int64 boxes ``(y1, x1, y2, x2)``, ``y2``/``x2`` exclusive. An id with no pixel gets the
+        sentinel row ``(0, 0, 0, 0)`` (zero area), as the NOCS ``extract_bboxes`` does.
+    """
+    m = _as_2d_mask(mask, "mask")
+    if m.is_floating_point() or m.dtype == torch.bool:
+        raise ValueError(f"mask: expected an integer instance-id image, got dtype {m.dtype}")
+    ids_t = torch.as_tensor(ids, device=m.device)
+    if ids_t.dim() != 1:
+        raise ValueError(f"ids: expected shape (K,), got {tuple(ids_t.shape)}")
+    hit = m.to(torch.int64).unsqueeze(0) == ids_t.to(torch.int64)[:, None, None]  # (K, H, W)
+    rows, cols = hit.any(2), hit.any(1)
+    y1, y2 = _first_last(rows)
+    x1, x2 = _first_last(cols)
+    boxes = torch.stack([y1, x1, y2, x2], dim=-1).to(torch.int64)
+    empty = ~rows.any(1)
+    return torch.where(empty[:, None], torch.zeros_like(boxes), boxes)
