@@ -1,0 +1,8 @@
+# Run folders under paths.log_dir; the working directory is left alone so relative paths keep their meaning.
+run:
+  dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d_%H-%M-%S}
+sweep:
+  dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d_%H-%M-%S}
+  subdir: ${hydra.job.num}
+job:
+  chdir: false
