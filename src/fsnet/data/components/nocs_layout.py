@@ -366,7 +366,7 @@ def _label_value_problems(a: Mapping[str, np.ndarray], image_hw: tuple[int, int]
                                 f"{image_hw[1]}x{image_hw[0]} image")
     for key in ("scales", "size"):
         if key in a:
-            bad = np.flatnonzero(~(a[key] > 0).reshape(len(a[key]), -1).all(axis=1))
+            bad = np.flatnonzero(~(a[key] > 0).reshape(len(a[key]), int(np.prod(a[key].shape[1:]))).all(axis=1))
             if bad.size:
                 problems.append(f"'{key}' must be positive, not at index {[int(i) for i in bad]}")
     if "rotations" in a and len(a["rotations"]):

@@ -1,0 +1,51 @@
+"""``fsnet-synth``: generate a synthetic dataset in the NOCS-REAL layout (Hydra app, ``conf/synth.yaml``).
+
+Examples::
+
+    fsnet-synth                                   # 1000 train / 250 test frames -> data/synthetic
+    fsnet-synth +preset=demo root=/tmp/demo       # a few hundred frames
+    fsnet-synth +preset=nocs_like workers=8       # NOCS-REAL sized
+    fsnet-synth root=/tmp/demo overwrite=true     # regenerate
+    fsnet-synth root=/tmp/demo resume=true        # complete an interrupted run
+
+The dataset goes to ``root`` (default ``${paths.data_dir}/synthetic``; ``FSNET_DATA`` moves
+``paths.data_dir``); Hydra's run folder goes under ``${paths.log_dir}``, never into the dataset.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import hydra
+from omegaconf import DictConfig
+
+from fsnet.utils.config import CONFIG_DIR
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="synth", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Generate the dataset the composed config describes; exits with status 1 when it refuses."""
+    # Imported here so that `fsnet-synth --help` stays fast.
+    from fsnet.data.components.nocs_layout import NocsLayout
+    from fsnet.synth.generate import DatasetExistsError, generate_dataset
+
+    start = time.perf_counter()
+    try:
+        root = generate_dataset(cfg)
+    except (DatasetExistsError, ValueError) as err:
+        print(f"fsnet-synth: error: {err}", file=sys.stderr)
+        sys.exit(1)
+    seconds = time.perf_counter() - start
+    card = NocsLayout(root).dataset_card() or {}
+    counts = card.get("counts", {})
+    frames = sum(int(c.get("frames", 0)) for c in counts.values())
+    for split in ("train", "test"):
+        c = counts.get(split, {})
+        per = ", ".join(f"{k} {v}" for k, v in c.get("instances", {}).items())
+        print(f"{split}: {c.get('frames', 0)} frames in {c.get('scenes', 0)} scenes; instances: {per}")
+    print(f"wrote {root} ({frames} frames in {seconds:.1f} s, {frames / max(seconds, 1e-9):.2f} frames/s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,10 @@
+# @package _global_
+# A small dataset to try the pipeline end to end: fsnet-synth +preset=demo
+# 500 frames (50 scenes of 10 views), ~160 MB. Measured: 102 s with 2 workers on a 2-core machine shared
+# with other jobs (load ~3); ~155 ms CPU per frame, so about 40 s on 2 idle cores.
+train_frames: 400
+test_frames: 100
+frames_per_scene: 10
+models:
+  train_per_category: 4
+  test_per_category: 2
