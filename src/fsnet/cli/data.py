@@ -5,6 +5,7 @@ Examples::
     fsnet-data check data/NOCS                   # every frame of train and test
     fsnet-data check data/NOCS --split test
     fsnet-data preview data/NOCS --split test --frames 0 1 2 --out previews/
+    fsnet-data samples data/NOCS --out previews/ --n 6   # training point samples before/after deformation
 """
 
 from __future__ import annotations
@@ -230,6 +231,102 @@ def run_preview(root: str | Path, split: str, frame_indices: list[int], out_dir:
     return written
 
 
+# --------------------------------------------------------------------------------------------- samples
+
+
+def render_samples(batch: dict, deformed: dict, path: Path) -> Path:
+    """Draw each sample before and after the box-cage deformation and save a PNG (matplotlib, Agg).
+
+    Points are shown object-centred (``P - T``, camera axes), orange for object and grey for background;
+    the target box in green with the object's x (red), y (green) and z (blue) axes; in the deformed panel
+    the deformed box in yellow over the original one.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fsnet.geometry.boxes import box_corners, box_edges
+
+    n = batch["points"].shape[0]
+    fig = plt.figure(figsize=(8, 3.6 * n))
+    edges = box_edges().tolist()
+
+    def box(ax, R, size, color, style="-"):
+        corners = box_corners(size) @ R.T
+        for a, b in edges:
+            ax.plot(*corners[[a, b]].T.numpy(), color=color, linestyle=style, linewidth=1.2)
+
+    for i in range(n):
+        for j, (b, title) in enumerate(((batch, "sample"), (deformed, "deformed"))):
+            ax = fig.add_subplot(n, 2, 2 * i + j + 1, projection="3d")
+            pts = (b["points"][i] - b["T"][i]).numpy()
+            obj = b["labels"][i].numpy() == 1
+            ax.scatter(*pts[~obj].T, s=1, c="0.6", depthshade=False)
+            ax.scatter(*pts[obj].T, s=2, c="tab:orange", depthshade=False)
+            R, size = b["R"][i], b["size"][i]
+            if j == 1:
+                box(ax, batch["R"][i], batch["size"][i], "tab:green", "--")
+            box(ax, R, size, "gold" if j == 1 else "tab:green")
+            for axis, color in zip(range(3), ("red", "green", "blue"), strict=True):
+                tip = (R[:, axis] * 0.6 * size.max()).numpy()
+                ax.plot([0, tip[0]], [0, tip[1]], [0, tip[2]], color=color, linewidth=2)
+            extent = float(max(size.max(), 1e-3))
+            for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+                setter(-extent, extent)
+            ax.view_init(elev=-70, azim=-90)  # camera frame: y down, look along +z
+            ax.set_box_aspect((1, 1, 1))
+            ax.set_proj_type("ortho")
+            cat = CATEGORIES[int(b["category"][i])]
+            sx, sy, sz = (1000 * b["size"][i]).tolist()
+            ax.set_title(f"{b['frame'][i]} #{int(b['instance_id'][i])} {cat} {title}\n"
+                         f"size {sx:.0f} x {sy:.0f} x {sz:.0f} mm, {int(b['num_object_points'][i])} obj pts",
+                         fontsize=7)
+            ax.tick_params(labelsize=5)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_samples(root: str | Path, out_dir: str | Path, n: int = 6, seed: int = 0) -> Path:
+    """Save ``OUT/samples.png``: ``n`` training point samples before and after a box-cage deformation.
+
+    The samples use the training settings of :class:`fsnet.data.nocs_datamodule.NocsDataModule` (jittered
+    boxes, cut, sampling); the deformation is drawn with ``seed`` and every other augmentation is off so the
+    picture shows the deformation alone.
+    """
+    import torch
+
+    from fsnet.data.components.augment import AugmentConfig, augment_batch
+    from fsnet.data.components.nocs_objects import collate_samples
+    from fsnet.data.nocs_datamodule import NocsDataModule
+
+    if n < 1:
+        raise ValueError(f"--n: expected >= 1, got {n}")
+    torch.manual_seed(seed)
+    dm = NocsDataModule(root, num_workers=0)
+    dm.setup("fit")
+    ds = dm.train_set
+    if len(ds) == 0:
+        raise ValueError(f"{root}: the training split has no objects")
+    order = torch.randperm(len(ds)).tolist()
+    samples = []
+    for i in order:
+        sample = ds[i]
+        if sample is not None:
+            samples.append(sample)
+        if len(samples) == n:
+            break
+    if not samples:
+        raise ValueError(f"{root}: every training sample was dropped (too few object points)")
+    batch = collate_samples(samples, ds.cfg.n_points)
+    cfg = AugmentConfig(rotate=False, shift=False, noise=False)
+    deformed = augment_batch(batch, cfg, torch.Generator().manual_seed(seed))
+    return render_samples(batch, deformed, Path(out_dir) / "samples.png")
+
+
 # --------------------------------------------------------------------------------------------- main
 
 
@@ -256,6 +353,15 @@ def build_parser() -> argparse.ArgumentParser:
     preview.add_argument("--frames", type=int, nargs="+", default=[0],
                          help="frame indices in the split list (default: 0)")
     preview.add_argument("--out", type=Path, required=True, help="output folder")
+    samples = sub.add_parser("samples", help="save a picture of training point samples before and after "
+                             "the box-cage deformation",
+                             description="Writes OUT/samples.png: N training samples (jittered box, cut, "
+                             "sampled points; object orange, background grey; target box and axes) next to "
+                             "the same samples deformed (deformed box yellow over the original).")
+    samples.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
+    samples.add_argument("--out", type=Path, required=True, help="output folder")
+    samples.add_argument("--n", type=int, default=6, help="number of samples (default %(default)s)")
+    samples.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
     return parser
 
 
@@ -269,6 +375,9 @@ def main(argv: list[str] | None = None) -> int:
         return run_check(args.root, _splits(args.split), args.bbox_tol, args.rot_tol,
                          progress=False if args.no_progress else None)
     try:
+        if args.command == "samples":
+            print(run_samples(args.root, args.out, args.n, args.seed))
+            return 0
         for path in run_preview(args.root, args.split, args.frames, args.out):
             print(path)
     except (FileNotFoundError, ValueError) as err:

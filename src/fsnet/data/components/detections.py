@@ -1,0 +1,147 @@
+"""2D detections, the interface between the detector and the test-time point samples.
+
+A detections file is JSON::
+
+    {
+      "format": "fsnet-detections",
+      "version": 1,
+      "detections": [
+        {"frame": "test/scene_1/0000", "box": [y1, x1, y2, x2], "class_id": 6, "score": 0.93,
+         "centre": [row, col]},
+        ...
+      ]
+    }
+
+``frame`` is the frame name relative to ``ROOT/Real`` as the split lists write it; ``box`` is in pixels
+with ``y2``/``x2`` exclusive (the NOCS label convention; fractional values are rounded outwards);
+``class_id`` is 1..6 (NOCS order); ``score`` the detector's confidence; ``centre`` (optional) the pixel
+(row, col) of the detector's most confident location, whose depth centres the 3D cut (without it the
+test-time centre falls back to the next configured source). A bare JSON list of detections is accepted
+too.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fsnet.constants import NUM_CATEGORIES
+from fsnet.data.components.nocs_layout import atomic_write_files
+
+FORMAT = "fsnet-detections"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One 2D detection.
+
+    Attributes:
+        frame: frame name relative to ``ROOT/Real`` (``test/scene_1/0000``).
+        box: (y1, x1, y2, x2) int pixels, y2 and x2 exclusive.
+        class_id: 1..6.
+        score: confidence (finite).
+        centre: (row, col) pixel of the most confident location, or None.
+    """
+
+    frame: str
+    box: tuple[int, int, int, int]
+    class_id: int
+    score: float = 1.0
+    centre: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ValueError(f"frame: expected a frame name like 'test/scene_1/0000', got {self.frame!r}")
+        box = _numbers(self.box, 4, "box")
+        y1, x1 = math.floor(box[0]), math.floor(box[1])
+        y2, x2 = math.ceil(box[2]), math.ceil(box[3])
+        if y2 <= y1 or x2 <= x1:
+            raise ValueError(f"box: expected [y1, x1, y2, x2] with y2 > y1 and x2 > x1, got {list(self.box)}")
+        object.__setattr__(self, "box", (y1, x1, y2, x2))
+        if isinstance(self.class_id, (bool, np.bool_)) or not isinstance(self.class_id, numbers.Real) \
+                or int(self.class_id) != self.class_id \
+                or not 1 <= int(self.class_id) <= NUM_CATEGORIES:
+            raise ValueError(f"class_id: expected an integer 1..{NUM_CATEGORIES}, got {self.class_id!r}")
+        object.__setattr__(self, "class_id", int(self.class_id))
+        score = float(self.score)
+        if not math.isfinite(score):
+            raise ValueError(f"score: expected a finite number, got {self.score!r}")
+        object.__setattr__(self, "score", score)
+        if self.centre is not None:
+            r, c = _numbers(self.centre, 2, "centre")
+            object.__setattr__(self, "centre", (int(round(r)), int(round(c))))
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of this detection."""
+        out: dict[str, Any] = {"frame": self.frame, "box": list(self.box), "class_id": self.class_id,
+                               "score": self.score}
+        if self.centre is not None:
+            out["centre"] = list(self.centre)
+        return out
+
+
+def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}")
+    items = list(value)
+    if len(items) != n or any(isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real)
+                              for v in items):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}")
+    if not all(math.isfinite(float(v)) for v in items):
+        raise ValueError(f"{name}: expected finite numbers, got {value!r}")
+    return tuple(float(v) for v in items)
+
+
+def parse_detections(data: Any, where: str = "detections") -> list[Detection]:
+    """Detections from parsed JSON (the document above or a bare list); errors name the entry."""
+    if isinstance(data, Mapping):
+        if data.get("format", FORMAT) != FORMAT:
+            raise ValueError(f"{where}: format {data.get('format')!r}, expected {FORMAT!r}")
+        if "detections" not in data:
+            raise ValueError(f"{where}: expected a 'detections' list")
+        data = data["detections"]
+    if not isinstance(data, list):
+        raise ValueError(f"{where}: expected a list of detections, got {type(data).__name__}")
+    out = []
+    for i, entry in enumerate(data):
+        if not isinstance(entry, Mapping):
+            raise ValueError(f"{where}[{i}]: expected an object, got {type(entry).__name__}")
+        missing = [k for k in ("frame", "box", "class_id") if k not in entry]
+        unknown = sorted(set(entry) - {"frame", "box", "class_id", "score", "centre"})
+        if missing or unknown:
+            raise ValueError(f"{where}[{i}]: missing keys {missing}, unknown keys {unknown}")
+        try:
+            out.append(Detection(entry["frame"], entry["box"], entry["class_id"], entry.get("score", 1.0),
+                                 entry.get("centre")))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}[{i}]: {err}") from None
+    return out
+
+
+def load_detections(path: str | Path) -> list[Detection]:
+    """Read a detections JSON file (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: detections file missing")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    return parse_detections(data, str(path))
+
+
+def save_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
+    """Write detections as JSON, atomically; returns the path."""
+    path = Path(path)
+    doc = {"format": FORMAT, "version": VERSION, "detections": [d.to_json() for d in detections]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_files([(path, (json.dumps(doc, indent=1) + "\n").encode("utf-8"))])
+    return path

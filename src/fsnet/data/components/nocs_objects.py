@@ -1,0 +1,355 @@
+"""The per-object dataset over the frames of a NOCS-layout folder, its collate function and sampler.
+
+One item is one object: a ground-truth instance (training, validation, ground-truth-box tests) or one 2D
+detection (tests with a detector). ``__getitem__`` returns the dict of
+:func:`fsnet.data.components.points.make_object_sample` plus bookkeeping, or None when the sample is
+dropped (too few object points, nothing left after the cut); :func:`collate_samples` filters the Nones and
+reports their number as ``batch["dropped"]``.
+
+Only the depth and the instance mask of a frame are decoded (colour and NOCS maps are never needed for
+point samples); labels are read once, when the dataset is built. The last decoded frame(s) are kept per
+worker (``cache_frames``), and :class:`FrameGroupedSampler` visits the objects of a frame one after the
+other, so a frame's PNGs are decoded about once per epoch instead of once per object.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from collections import OrderedDict
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from fsnet.constants import NOCS_REAL_INTRINSICS
+from fsnet.data.components.augment import AugmentConfig, augment_batch
+from fsnet.data.components.detections import Detection
+from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout
+from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
+from fsnet.geometry.camera import intrinsics_from_dict
+
+LIST_KEYS: tuple[str, ...] = ("frame", "frame_gt")
+"""Batch entries kept as Python lists (one per sample) instead of stacked tensors."""
+
+# Trailing shape (``"N"`` = points per sample) and dtype of every stacked batch entry.
+SAMPLE_SPEC: dict[str, tuple[tuple[int | str, ...], torch.dtype]] = {
+    "points": (("N", 3), torch.float32),
+    "labels": (("N",), torch.int64),
+    "category": ((), torch.int64),
+    "R": ((3, 3), torch.float32),
+    "T": ((3,), torch.float32),
+    "size": ((3,), torch.float32),
+    "mean_size": ((3,), torch.float32),
+    "symmetric": ((), torch.bool),
+    "handle_visibility": ((), torch.int64),
+    "green": ((3,), torch.float32),
+    "red": ((3,), torch.float32),
+    "t_residual": ((3,), torch.float32),
+    "size_residual": ((3,), torch.float32),
+    "recon_target": (("N", 3), torch.float32),
+    "has_target": ((), torch.bool),
+    "centre": ((3,), torch.float32),
+    "radius": ((), torch.float32),
+    "box": ((4,), torch.int64),
+    "resampled": ((), torch.bool),
+    "num_object_points": ((), torch.int64),
+    "frame_index": ((), torch.int64),
+    "instance_id": ((), torch.int64),
+    "score": ((), torch.float32),
+}
+
+
+def resolve_intrinsics(layout: NocsLayout,
+                       intrinsics: Mapping[str, float] | torch.Tensor | None) -> torch.Tensor:
+    """(3, 3) float64 intrinsics: the given ones, else ``intrinsics`` of the dataset card, else NOCS-REAL.
+
+    Args:
+        layout: the dataset (its ``dataset_card.json`` may hold ``"intrinsics": {fx, fy, cx, cy}``).
+        intrinsics: a mapping with fx, fy, cx, cy, a (3, 3) matrix, or None.
+    """
+    if intrinsics is None:
+        card = layout.dataset_card() or {}
+        params = card.get("intrinsics") if isinstance(card, Mapping) else None
+        return intrinsics_from_dict(params if isinstance(params, Mapping) else NOCS_REAL_INTRINSICS,
+                                    dtype=torch.float64)
+    if isinstance(intrinsics, Mapping):
+        return intrinsics_from_dict(intrinsics, dtype=torch.float64)
+    K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))
+    if K.shape != (3, 3):
+        raise ValueError(f"intrinsics: expected a mapping with fx, fy, cx, cy or a (3, 3) matrix, "
+                         f"got shape {tuple(K.shape)}")
+    return K
+
+
+class NocsObjectDataset(Dataset):
+    """Per-object point samples over frames of a NOCS-layout folder.
+
+    Args:
+        layout: the dataset folder (or its root path).
+        split: ``'train'`` or ``'test'`` (which split's model folder fills label sizes).
+        frames: the frames to use (default: every frame of the split list).
+        points: the stage's :class:`PointConfig` (or a mapping of its fields).
+        train: training mode: jittered ground-truth boxes and draws from torch's global generator (seeded per
+            worker); otherwise every item draws from its own generator seeded by ``(seed, index)``, so
+            evaluation samples are the same in every run and with any number of workers.
+        detections: test with these 2D detections instead of the ground-truth boxes. A detection gets the
+            targets of the ground-truth instance of its class with the best 2D IoU >= ``match_iou`` (for
+            losses and debugging); unmatched ones have ``has_target`` False.
+        intrinsics: see :func:`resolve_intrinsics`.
+        seed: base seed of the evaluation generators.
+        match_iou: 2D IoU a detection needs to take a ground-truth instance's targets.
+        cache_frames: decoded frames kept per process (0: none).
+    """
+
+    def __init__(self, layout: NocsLayout | str | Path, split: str, frames: Sequence[NocsFrame] | None = None,
+                 points: PointConfig | Mapping[str, Any] | None = None, train: bool = False,
+                 detections: Sequence[Detection] | None = None,
+                 intrinsics: Mapping[str, float] | torch.Tensor | None = None, seed: int = 0,
+                 match_iou: float = 0.5, cache_frames: int = 1) -> None:
+        self.layout = layout if isinstance(layout, NocsLayout) else NocsLayout(layout)
+        self.split = split
+        self.frames = list(frames) if frames is not None else self.layout.split_frames(split)
+        self.cfg = PointConfig.from_mapping(points)
+        self.train = bool(train)
+        self.seed = int(seed)
+        if cache_frames < 0:
+            raise ValueError(f"cache_frames: expected >= 0, got {cache_frames}")
+        self.cache_frames = int(cache_frames)
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self.K = resolve_intrinsics(self.layout, intrinsics)
+        self._gt = [self._frame_gt(frame) for frame in self.frames]
+        self.detections = list(detections) if detections is not None else None
+        if self.detections is None:
+            self._item_frame = np.concatenate(
+                [np.full(len(g["class_ids"]), i, dtype=np.int64) for i, g in enumerate(self._gt)]
+                or [np.zeros(0, np.int64)])
+            self._item_row = np.concatenate([np.arange(len(g["class_ids"])) for g in self._gt]
+                                            or [np.zeros(0, np.int64)]).astype(np.int64)
+        else:
+            self._item_frame, self._item_row = self._match(self.detections, match_iou)
+
+    # ------------------------------------------------------------------------------------------ index
+    def _frame_gt(self, frame: NocsFrame) -> dict[str, np.ndarray]:
+        label = frame.load_label()
+        return {
+            "class_ids": label["class_ids"],
+            "instance_ids": label["instance_ids"],
+            "bboxes": label["bboxes"],
+            "R": label["rotations"].astype(np.float32),
+            "T": label["translations"].astype(np.float32),
+            "size": (label["scales"][:, None] * label["size"]).astype(np.float32),
+            "handle_visibility": label["handle_visibility"],
+        }
+
+    def _match(self, detections: Sequence[Detection], match_iou: float) -> tuple[np.ndarray, np.ndarray]:
+        index = {frame.name: i for i, frame in enumerate(self.frames)}
+        unknown = sorted({d.frame for d in detections} - index.keys())
+        if unknown:
+            raise ValueError(f"detections for {len(unknown)} frame(s) not in the {self.split} frames, e.g. "
+                             f"{unknown[:3]}")
+        item_frame = np.array([index[d.frame] for d in detections], dtype=np.int64)
+        item_row = np.full(len(detections), -1, dtype=np.int64)
+        for f in np.unique(item_frame):
+            gt = self._gt[f]
+            det_idx = np.flatnonzero(item_frame == f)
+            if not len(gt["class_ids"]):
+                continue
+            boxes = np.array([detections[i].box for i in det_idx])
+            iou = box_iou_2d(boxes, gt["bboxes"])
+            classes = np.array([detections[i].class_id for i in det_idx])
+            iou[classes[:, None] != gt["class_ids"][None, :]] = -1.0
+            best = iou.argmax(axis=1)
+            ok = iou[np.arange(len(det_idx)), best] >= match_iou
+            item_row[det_idx[ok]] = best[ok]
+        return item_frame, item_row
+
+    @property
+    def item_frames(self) -> np.ndarray:
+        """(len,) int64 frame index of every item."""
+        return self._item_frame.copy()
+
+    def __len__(self) -> int:
+        return int(self._item_frame.shape[0])
+
+    def frame_targets(self, frame_index: int) -> dict[str, np.ndarray]:
+        """Ground truth of a whole frame, as :class:`fsnet.metrics.nocs_map.NocsPoseMAP` takes it.
+
+        numpy arrays, not tensors: a batch carries one such dict per sample, and small tensors would each
+        cost a shared-memory handle on their way out of a DataLoader worker.
+
+        Returns:
+            ``RTs (G, 4, 4)`` float32 ``[R | T]`` (metres, no scale), ``scales (G, 3)`` metric box extents,
+            ``class_ids (G,)`` int64 1..6, ``handle_visibility (G,)`` int64.
+        """
+        gt = self._gt[frame_index]
+        g = len(gt["class_ids"])
+        RT = np.zeros((g, 4, 4), dtype=np.float32)
+        RT[:, :3, :3] = gt["R"]
+        RT[:, :3, 3] = gt["T"]
+        RT[:, 3, 3] = 1.0
+        return {"RTs": RT, "scales": gt["size"].copy(), "class_ids": gt["class_ids"].copy(),
+                "handle_visibility": gt["handle_visibility"].copy()}
+
+    # ------------------------------------------------------------------------------------------ items
+    def _images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
+        cached = self._cache.get(frame_index)
+        if cached is not None:
+            self._cache.move_to_end(frame_index)
+            return cached
+        frame = self.frames[frame_index]
+        images = (frame.load_depth(), frame.load_mask())
+        if self.cache_frames:
+            self._cache[frame_index] = images
+            while len(self._cache) > self.cache_frames:
+                self._cache.popitem(last=False)
+        return images
+
+    def _generator(self, index: int) -> torch.Generator | None:
+        if self.train:
+            return None
+        return torch.Generator().manual_seed((self.seed * 1_000_003 + index) % (2**63 - 1))
+
+    def __getitem__(self, index: int) -> dict[str, Any] | None:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} objects")
+        index = index % len(self)
+        f, row = int(self._item_frame[index]), int(self._item_row[index])
+        gt = self._gt[f]
+        target = None
+        if row >= 0:
+            target = ObjectTarget(int(gt["instance_ids"][row]), int(gt["class_ids"][row]), gt["R"][row],
+                                  gt["T"][row], gt["size"][row], int(gt["handle_visibility"][row]))
+        if self.detections is None:
+            box, class_id, score, centre_pixel = gt["bboxes"][row], int(gt["class_ids"][row]), 1.0, None
+        else:
+            det = self.detections[index]
+            box, class_id, score, centre_pixel = det.box, det.class_id, det.score, det.centre
+        depth, mask = self._images(f)
+        sample, _ = make_object_sample(depth, mask, self.K, box, class_id, self.cfg, target, centre_pixel,
+                                       jitter=self.train, generator=self._generator(index))
+        if sample is None:
+            return None
+        sample["frame_index"] = torch.tensor(f, dtype=torch.int64)
+        instance = target.instance_id if target is not None else -1
+        sample["instance_id"] = torch.tensor(instance, dtype=torch.int64)
+        sample["score"] = torch.tensor(score, dtype=torch.float32)
+        sample["frame"] = self.frames[f].name
+        sample["frame_gt"] = self.frame_targets(f)
+        return sample
+
+
+# ---------------------------------------------------------------------------------------- batching
+
+
+def empty_batch(n_points: int) -> dict[str, Any]:
+    """A batch of zero samples (every stacked entry has leading size 0)."""
+    batch: dict[str, Any] = {
+        key: torch.zeros((0, *(n_points if d == "N" else d for d in shape)), dtype=dtype)
+        for key, (shape, dtype) in SAMPLE_SPEC.items()
+    }
+    batch.update({key: [] for key in LIST_KEYS})
+    return batch
+
+
+def collate_samples(samples: Sequence[Mapping[str, Any] | None], n_points: int | None = None,
+                    augment: AugmentConfig | None = None,
+                    generator: torch.Generator | None = None) -> dict[str, Any]:
+    """Stack per-object samples into a batch, dropping the Nones.
+
+    Args:
+        samples: dataset items (None for dropped samples).
+        n_points: points per sample, for the shape of an all-dropped batch (default: 0).
+        augment: training augmentation applied to the stacked batch (None: none).
+        generator: optional torch generator for the augmentation.
+
+    Returns:
+        dict of stacked tensors (B first; keys of :data:`SAMPLE_SPEC`), lists for :data:`LIST_KEYS`, and
+        ``dropped`` (int), the number of dropped samples. When every sample was dropped B is 0: skip such
+        a batch in the training step (no loss over zero samples, hence never a NaN).
+    """
+    kept = [s for s in samples if s is not None]
+    dropped = len(samples) - len(kept)
+    if not kept:
+        batch = empty_batch(n_points or 0)
+    else:
+        batch = {key: torch.stack([s[key] for s in kept]) for key in SAMPLE_SPEC}
+        batch.update({key: [s[key] for s in kept] for key in LIST_KEYS})
+    if augment is not None:
+        batch = augment_batch(batch, augment, generator)
+    batch["dropped"] = dropped
+    return batch
+
+
+class NocsCollate:
+    """Picklable collate function: :func:`collate_samples` with fixed ``n_points`` and augmentation."""
+
+    def __init__(self, n_points: int, augment: AugmentConfig | None = None) -> None:
+        self.n_points = int(n_points)
+        self.augment = augment if augment is not None and augment.any else None
+
+    def __call__(self, samples: Sequence[Mapping[str, Any] | None]) -> dict[str, Any]:
+        return collate_samples(samples, self.n_points, self.augment)
+
+
+class FrameGroupedSampler(Sampler[int]):
+    """Shuffles frames and yields the objects of each frame one after the other (in shuffled order).
+
+    Consecutive objects then share a frame, so the dataset's frame cache decodes each frame about once.
+    The permutation of an epoch depends only on ``seed`` and the epoch number (Lightning calls
+    :meth:`set_epoch`), so a run resumed from a checkpoint sees the same order as an uninterrupted one.
+
+    Args:
+        item_frames: (n,) frame index of each item.
+        shuffle: shuffle frames and the objects within them (False: dataset order).
+        seed: base seed; None draws one from torch's global generator (reproducible after
+            ``L.seed_everything``).
+    """
+
+    def __init__(self, item_frames: Sequence[int] | np.ndarray, shuffle: bool = True, seed: int | None = None) -> None:
+        self.item_frames = np.asarray(item_frames, dtype=np.int64)
+        self.shuffle = shuffle
+        self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
+        self.epoch = 0
+        order = np.argsort(self.item_frames, kind="stable")
+        _, starts = np.unique(self.item_frames[order], return_index=True)
+        self._groups = np.split(order, starts[1:]) if len(order) else []
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return int(self.item_frames.shape[0])
+
+    def __iter__(self) -> Iterator[int]:
+        if not self.shuffle:
+            yield from range(len(self))
+            return
+        g = torch.Generator().manual_seed(self.seed + 1_000_003 * self.epoch)
+        for k in torch.randperm(len(self._groups), generator=g).tolist():
+            group = self._groups[k]
+            yield from group[torch.randperm(len(group), generator=g).numpy()].tolist()
+
+
+def seed_worker(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: seeds numpy and ``random`` from the worker's torch seed.
+
+    DataLoader gives each worker the torch seed ``base_seed + worker_id`` with ``base_seed`` drawn from the
+    main process's generator, so after ``L.seed_everything(seed, workers=True)`` every run gets the same
+    streams. The global rank (``RANK`` of torchrun / Lightning) is mixed in so that DDP ranks differ.
+    """
+    rank = int(os.environ.get("RANK", os.environ.get("LOCAL_RANK", 0)) or 0)
+    seed = (torch.initial_seed() + 1_000_003 * rank) % (2**63 - 1)
+    if rank:
+        torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+__all__ = [
+    "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset",
+    "collate_samples", "empty_batch", "resolve_intrinsics", "seed_worker",
+]
