@@ -85,12 +85,12 @@ def test_augmentation_off_gives_the_raw_collated_samples(tiny_nocs):
     dm = module(root, augment={"deform": False, "rotate": False, "shift": False, "noise": False})
     dm.setup("fit")
     assert dm.train_dataloader().collate_fn.augment is None
-    torch.manual_seed(0)
+    torch.manual_seed(0)  # before the loader: its sampler draws its base seed when it is built
     batch = next(iter(dm.train_dataloader()))
     # The same loader with the plain collate function (no augmentation stage at all).
+    torch.manual_seed(0)
     plain = DataLoader(dm.train_set, batch_size=2, sampler=FrameGroupedSampler(dm.train_set.item_frames),
                        collate_fn=lambda s: collate_samples(s, 128))
-    torch.manual_seed(0)
     raw = next(iter(plain))
     for key in SAMPLE_SPEC:
         assert torch.equal(batch[key], raw[key]), key
@@ -119,9 +119,9 @@ def test_worker_processes_yield_the_same_kind_of_batches(tiny_nocs):
     root, _ = tiny_nocs
     dm = module(root, num_workers=1, persistent_workers=True)
     dm.setup("fit")
+    L.seed_everything(3, workers=True, verbose=False)  # before the loader: its sampler seeds when built
     loader = dm.train_dataloader()
     assert loader.persistent_workers and loader.worker_init_fn is not None
-    L.seed_everything(3, workers=True, verbose=False)
     first = [b["points"] for b in loader]
     L.seed_everything(3, workers=True, verbose=False)
     dm2 = module(root, num_workers=1, persistent_workers=True)

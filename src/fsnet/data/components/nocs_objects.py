@@ -299,11 +299,13 @@ class FrameGroupedSampler(Sampler[int]):
     """Shuffles frames and yields the objects of each frame one after the other (in shuffled order).
 
     Consecutive objects then share a frame, so the dataset's frame cache decodes each frame about once.
-    The permutation of an epoch depends only on ``seed`` and the epoch number (Lightning calls
-    :meth:`set_epoch`), so a run resumed from a checkpoint sees the same order as an uninterrupted one.
+    With ``item_frames = arange(n)`` (every object its own group) it is a plain random order. The
+    permutation of an epoch depends only on ``seed`` and the epoch number (Lightning calls
+    :meth:`set_epoch`), never on a running generator, so a run resumed from a checkpoint sees the same
+    order as an uninterrupted one.
 
     Args:
-        item_frames: (n,) frame index of each item.
+        item_frames: (n,) frame index (group) of each item.
         shuffle: shuffle frames and the objects within them (False: dataset order).
         seed: base seed; None draws one from torch's global generator (reproducible after
             ``L.seed_everything``).
@@ -311,12 +313,14 @@ class FrameGroupedSampler(Sampler[int]):
 
     def __init__(self, item_frames: Sequence[int] | np.ndarray, shuffle: bool = True, seed: int | None = None) -> None:
         self.item_frames = np.asarray(item_frames, dtype=np.int64)
+        if self.item_frames.ndim != 1:
+            raise ValueError(f"item_frames: expected a 1-D sequence, got shape {self.item_frames.shape}")
         self.shuffle = shuffle
         self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
         self.epoch = 0
-        order = np.argsort(self.item_frames, kind="stable")
-        _, starts = np.unique(self.item_frames[order], return_index=True)
-        self._groups = np.split(order, starts[1:]) if len(order) else []
+        groups = np.unique(self.item_frames, return_inverse=True)[1].reshape(-1)
+        self._groups = torch.from_numpy(groups.astype(np.int64))
+        self._num_groups = int(groups.max()) + 1 if groups.size else 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -325,13 +329,14 @@ class FrameGroupedSampler(Sampler[int]):
         return int(self.item_frames.shape[0])
 
     def __iter__(self) -> Iterator[int]:
+        n = len(self)
         if not self.shuffle:
-            yield from range(len(self))
+            yield from range(n)
             return
-        g = torch.Generator().manual_seed(self.seed + 1_000_003 * self.epoch)
-        for k in torch.randperm(len(self._groups), generator=g).tolist():
-            group = self._groups[k]
-            yield from group[torch.randperm(len(group), generator=g).numpy()].tolist()
+        g = torch.Generator().manual_seed((self.seed + 1_000_003 * self.epoch) % (2**63 - 1))
+        rank = torch.randperm(self._num_groups, generator=g)  # position of each frame in the epoch
+        within = torch.randperm(n, generator=g)  # distinct keys: a random order inside each frame
+        yield from torch.argsort(rank[self._groups] * n + within).tolist()
 
 
 def seed_worker(worker_id: int) -> None:
