@@ -25,11 +25,18 @@ test-full: install
 lint: install
 	$(VENV)/bin/ruff check src tests experiments
 
+# Generates the demo data (if missing), trains the demo CPU schedule of FS-Net (Med5), prints the test table.
+DEMO_DATA ?= data/synthetic
 demo: install
-	$(VENV)/bin/fsnet-demo
+	test -f $(DEMO_DATA)/dataset_card.json || $(VENV)/bin/fsnet-synth +preset=demo root=$(DEMO_DATA)
+	$(VENV)/bin/fsnet-data check $(DEMO_DATA) --no-progress | tail -n 4
+	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA)
 
 bench: install
 	$(PY) experiments/bench_metrics.py
+	$(PY) experiments/bench_synth.py
+	$(PY) experiments/bench_data.py
+	$(PY) experiments/bench_shape_net.py --quick
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -85,7 +85,7 @@ def test_augmentation_off_gives_the_raw_collated_samples(tiny_nocs):
     dm = module(root, augment={"deform": False, "rotate": False, "shift": False, "noise": False})
     dm.setup("fit")
     assert dm.train_dataloader().collate_fn.augment is None
-    torch.manual_seed(0)  # before the loader: its sampler draws its base seed when it is built
+    torch.manual_seed(0)
     batch = next(iter(dm.train_dataloader()))
     # The same loader with the plain collate function (no augmentation stage at all).
     torch.manual_seed(0)
@@ -119,7 +119,7 @@ def test_worker_processes_yield_the_same_kind_of_batches(tiny_nocs):
     root, _ = tiny_nocs
     dm = module(root, num_workers=1, persistent_workers=True)
     dm.setup("fit")
-    L.seed_everything(3, workers=True, verbose=False)  # before the loader: its sampler seeds when built
+    L.seed_everything(3, workers=True, verbose=False)
     loader = dm.train_dataloader()
     assert loader.persistent_workers and loader.worker_init_fn is not None
     first = [b["points"] for b in loader]

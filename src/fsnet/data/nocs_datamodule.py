@@ -236,7 +236,13 @@ class NocsDataModule(L.LightningDataModule):
             "drop_last": self.drop_last and train,
         }
         if train and self.group_by_frame:
-            kwargs["sampler"] = FrameGroupedSampler(dataset.item_frames, shuffle=True)
+            sampler = FrameGroupedSampler(dataset.item_frames, shuffle=True)
+            # Lightning builds a fit's first iterator before it calls set_epoch (with the same number), and
+            # worker processes take their first indices right then: a resumed run would start with epoch 0's
+            # order otherwise. (current_epoch still says 0 here when resuming from the end of epoch 0.)
+            if self.trainer is not None:
+                sampler.set_epoch(self.trainer.fit_loop.epoch_progress.current.processed)
+            kwargs["sampler"] = sampler
         else:
             kwargs["shuffle"] = train
         return DataLoader(dataset, **kwargs)

@@ -13,3 +13,8 @@ progress_bar:
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch
+rng_state:
+  _target_: fsnet.callbacks.RngStateCheckpoint
+pose_images:
+  _target_: fsnet.callbacks.PoseImageLogger
+  every_n_epochs: 1

@@ -5,4 +5,10 @@ accelerator: cpu
 devices: 1
 deterministic: false
 log_every_n_steps: 10
+enable_progress_bar: true
 check_val_every_n_epoch: 1
+limit_train_batches: 1.0
+limit_val_batches: 1.0
+num_sanity_val_steps: 2
+max_steps: -1
+gradient_clip_val: null

@@ -300,26 +300,31 @@ class FrameGroupedSampler(Sampler[int]):
 
     Consecutive objects then share a frame, so the dataset's frame cache decodes each frame about once.
     With ``item_frames = arange(n)`` (every object its own group) it is a plain random order. The
-    permutation of an epoch depends only on ``seed`` and the epoch number (Lightning calls
-    :meth:`set_epoch`), never on a running generator, so a run resumed from a checkpoint sees the same
-    order as an uninterrupted one.
+    permutation of an epoch is a function of the seed and the epoch number (Lightning calls
+    :meth:`set_epoch`) only; nothing is drawn from a running generator, neither when the sampler is built
+    nor when it is iterated, so a run resumed from a checkpoint sees the same orders as an uninterrupted
+    one and the global RNG stream is left alone.
 
     Args:
         item_frames: (n,) frame index (group) of each item.
         shuffle: shuffle frames and the objects within them (False: dataset order).
-        seed: base seed; None draws one from torch's global generator (reproducible after
-            ``L.seed_everything``).
+        seed: base seed; None: ``torch.initial_seed()`` when an epoch's iteration starts, i.e. the seed
+            that ``L.seed_everything`` (or ``torch.manual_seed``) set last; it is part of the RNG state
+            that a resumed run restores.
     """
 
-    def __init__(self, item_frames: Sequence[int] | np.ndarray, shuffle: bool = True, seed: int | None = None) -> None:
+    def __init__(self, item_frames: Sequence[int] | np.ndarray, shuffle: bool = True,
+                 seed: int | None = None) -> None:
         self.item_frames = np.asarray(item_frames, dtype=np.int64)
         if self.item_frames.ndim != 1:
             raise ValueError(f"item_frames: expected a 1-D sequence, got shape {self.item_frames.shape}")
+        if seed is not None and int(seed) < 0:
+            raise ValueError(f"seed: expected an int >= 0 or None, got {seed}")
         self.shuffle = shuffle
-        self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
+        self.seed = None if seed is None else int(seed)
         self.epoch = 0
         groups = np.unique(self.item_frames, return_inverse=True)[1].reshape(-1)
-        self._groups = torch.from_numpy(groups.astype(np.int64))
+        self._groups = torch.from_numpy(groups.astype(np.int64))  # (n,) frame rank 0..F-1 of each item
         self._num_groups = int(groups.max()) + 1 if groups.size else 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -333,7 +338,10 @@ class FrameGroupedSampler(Sampler[int]):
         if not self.shuffle:
             yield from range(n)
             return
-        g = torch.Generator().manual_seed((self.seed + 1_000_003 * self.epoch) % (2**63 - 1))
+        seed = torch.initial_seed() if self.seed is None else self.seed
+        # SeedSequence mixes (seed, epoch) so that this stream is unrelated to the global one seeded alike.
+        state = np.random.SeedSequence([seed, self.epoch]).generate_state(1, dtype=np.uint64)[0]
+        g = torch.Generator().manual_seed(int(state) >> 1)
         rank = torch.randperm(self._num_groups, generator=g)  # position of each frame in the epoch
         within = torch.randperm(n, generator=g)  # distinct keys: a random order inside each frame
         yield from torch.argsort(rank[self._groups] * n + within).tolist()

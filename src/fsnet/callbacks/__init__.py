@@ -1,0 +1,6 @@
+"""Lightning callbacks: RNG state in checkpoints (exact resume) and TensorBoard pictures."""
+
+from fsnet.callbacks.pose_images import PoseImageLogger
+from fsnet.callbacks.rng_state import RngStateCheckpoint
+
+__all__ = ["PoseImageLogger", "RngStateCheckpoint"]

@@ -1,0 +1,120 @@
+"""TensorBoard pictures of validation objects: predicted vs true 3D boxes on the RGB image, and observed
+vs reconstructed points."""
+
+from __future__ import annotations
+
+import cv2
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.utilities import rank_zero_only
+
+from fsnet.constants import CATEGORIES
+from fsnet.geometry.boxes import box_edges, make_rt, project_box
+
+TRUE_COLOUR = (255, 255, 255)
+PRED_COLOUR = (0, 160, 255)
+
+
+def draw_box(image: np.ndarray, corners_uv: np.ndarray, colour: tuple[int, int, int], thickness: int = 2) -> None:
+    """Draw the 12 edges of a projected box (8, 2) pixels onto an RGB uint8 image, in place."""
+    for a, b in box_edges().tolist():
+        pa, pb = corners_uv[a], corners_uv[b]
+        if np.isfinite(pa).all() and np.isfinite(pb).all():
+            cv2.line(image, tuple(int(v) for v in pa), tuple(int(v) for v in pb), colour, thickness, cv2.LINE_AA)
+
+
+def crop_around(image: np.ndarray, uv: np.ndarray, size: int = 256) -> np.ndarray:
+    """A square crop of ``size`` pixels around the projected box (resized so the box fits)."""
+    h, w = image.shape[:2]
+    finite = uv[np.isfinite(uv).all(axis=1)]
+    if len(finite) == 0:
+        return cv2.resize(image, (size, size))
+    (x0, y0), (x1, y1) = finite.min(axis=0), finite.max(axis=0)
+    cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0, 32) * 0.65
+    xa, xb = int(max(0, cx - half)), int(min(w, cx + half))
+    ya, yb = int(max(0, cy - half)), int(min(h, cy + half))
+    if xb <= xa or yb <= ya:
+        return cv2.resize(image, (size, size))
+    return cv2.resize(image[ya:yb, xa:xb], (size, size))
+
+
+class PoseImageLogger(L.Callback):
+    """After each validation epoch, logs the first validation batch's objects to TensorBoard.
+
+    ``val/boxes``: crops of the RGB frame with the true box (white) and the predicted box (orange);
+    ``val/points``: observed object points minus T (blue) and their reconstruction (red), side and top view.
+
+    Args:
+        every_n_epochs: log every n-th validation epoch.
+    """
+
+    def __init__(self, every_n_epochs: int = 1) -> None:
+        self.every_n_epochs = max(1, int(every_n_epochs))
+
+    @staticmethod
+    def _tensorboard(trainer: L.Trainer):
+        for logger in trainer.loggers:
+            experiment = getattr(logger, "experiment", None)
+            if experiment is not None and hasattr(experiment, "add_image"):
+                return experiment
+        return None
+
+    @rank_zero_only
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        vis = getattr(pl_module, "vis_batch", None)
+        writer = self._tensorboard(trainer)
+        if vis is None or writer is None or trainer.sanity_checking \
+                or trainer.current_epoch % self.every_n_epochs:
+            return
+        dataset = trainer.datamodule.val_set
+        step = trainer.global_step
+        writer.add_image("val/boxes", self.box_panel(vis, dataset), step, dataformats="HWC")
+        writer.add_figure("val/points", self.points_figure(vis), step)
+
+    @staticmethod
+    def box_panel(vis: dict, dataset) -> np.ndarray:
+        """(H, W, 3) uint8: one crop per object, true and predicted boxes drawn."""
+        K = torch.as_tensor(dataset.K, dtype=torch.float64)
+        tiles = []
+        for i, f in enumerate(vis["frame_index"].tolist()):
+            image = np.ascontiguousarray(dataset.frames[f].load_color())
+            for pose, colour in ((vis["gt"], TRUE_COLOUR), (vis["pred"], PRED_COLOUR)):
+                rt = make_rt(pose["R"][i].double(), pose["T"][i].double())
+                uv = project_box(rt, pose["size"][i].double(), K).numpy()
+                draw_box(image, uv, colour)
+            true_uv = project_box(make_rt(vis["gt"]["R"][i].double(), vis["gt"]["T"][i].double()),
+                                  vis["gt"]["size"][i].double(), K).numpy()
+            tile = crop_around(image, true_uv)
+            cv2.putText(tile, CATEGORIES[int(vis["category"][i])], (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
+                        (255, 255, 0), 1, cv2.LINE_AA)
+            tiles.append(tile)
+        while len(tiles) % 4:
+            tiles.append(np.zeros_like(tiles[0]))
+        rows = [np.concatenate(tiles[r:r + 4], axis=1) for r in range(0, len(tiles), 4)]
+        return np.concatenate(rows, axis=0)
+
+    @staticmethod
+    def points_figure(vis: dict):
+        """Matplotlib figure: observed (object points minus T) vs reconstructed points, per object."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        n = len(vis["frame_index"])
+        fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 4.4), squeeze=False)
+        for i in range(n):
+            obj = vis["labels"][i] == 1
+            observed, recon = vis["recon_target"][i][obj].numpy(), vis["recon"][i][obj].numpy()
+            for row, (a, b, name) in enumerate(((0, 1, "x-y"), (0, 2, "x-z"))):
+                ax = axes[row, i]
+                ax.scatter(observed[:, a], observed[:, b], s=1, c="tab:blue", label="observed - T")
+                ax.scatter(recon[:, a], recon[:, b], s=1, c="tab:red", label="reconstructed")
+                ax.set_aspect("equal")
+                ax.set_xticks([])
+                ax.set_yticks([])
+                ax.set_title(f"{CATEGORIES[int(vis['category'][i])]} {name}", fontsize=7)
+        axes[0, 0].legend(fontsize=5, loc="lower left", markerscale=4)
+        fig.tight_layout()
+        return fig

@@ -1,0 +1,73 @@
+"""``fsnet-train``: train and evaluate FS-Net (Hydra app, ``conf/train.yaml``).
+
+Examples::
+
+    fsnet-train +experiment=med5                          # synthetic default (generated when missing)
+    fsnet-train +experiment=med5 +schedule=demo_cpu       # the small CPU run of `make demo`
+    fsnet-train data=nocs data.root=/path/to/NOCS trainer=gpu
+    fsnet-train -m +experiment=med1,med2,med3,med4,med5   # the ablation sweep
+    fsnet-train ckpt_path=logs/med5/runs/<time>/checkpoints/last.ckpt   # resume
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from fsnet.utils.config import CONFIG_DIR, compose_config
+
+
+def ensure_data(cfg: DictConfig) -> None:
+    """Generate the synthetic default dataset at ``data.root`` when it is missing and allowed."""
+    root = Path(cfg.data.root)
+    if (root / "Real").is_dir():
+        return
+    if not cfg.generate_data:
+        raise FileNotFoundError(f"{root}: no NOCS-layout dataset here (expected {root / 'Real'}); "
+                                "point data.root at one, or set generate_data=true to generate the default")
+    from fsnet.synth.generate import generate_dataset
+
+    print(f"fsnet-train: {root} is missing; generating the synthetic default (preset {cfg.synth_preset})",
+          file=sys.stderr)
+    synth = compose_config("synth", [f"+preset={cfg.synth_preset}", f"root={root}"])
+    synth = OmegaConf.to_container(synth, resolve=False)
+    synth.pop("hydra", None)
+    generate_dataset(OmegaConf.create(synth))
+
+
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Fit (optionally resuming) and test; returns the last validation/test headline tables."""
+    import lightning as L
+    from hydra.utils import instantiate
+
+    from fsnet.metrics.nocs_map import format_table
+
+    L.seed_everything(cfg.seed, workers=True)
+    ensure_data(cfg)
+    datamodule = instantiate(cfg.data, _convert_="all")  # plain containers: checkpoints load weights_only
+    model = instantiate(cfg.model, _convert_="all")
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    if cfg.train:
+        trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    if cfg.test:
+        best = getattr(trainer.checkpoint_callback, "best_model_path", "") if cfg.train else ""
+        trainer.test(model, datamodule=datamodule, ckpt_path=best or None, verbose=False)
+        for mode, table in model.last_results.get("test", {}).items():
+            print(f"\ntest split, ground-truth boxes, IoU mode {mode} (AP in percent)")
+            print(format_table(table))
+    return model.last_results
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+# FS-Net at the paper's widths (about 7.4 M parameters); Med5 of the ablation table.
+_target_: fsnet.models.fsnet_module.FSNetModule
+rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
+heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points
+vis_objects: 8
+
+net:
+  _target_: fsnet.models.components.fsnet_net.FSNet
+  encoder: 3dgc             # 3dgc | pointnet (G2L baseline)
+  rotation_head: decoupled  # decoupled (green + red, DR) | g2l (8 box corners)
+  encoder_widths: [128, 128, 256, 256, 512]
+  supports: 7
+  neighbors: 10
+  pool_rate: 4
+  pool_neighbors: 4
+  train_pool_sampling: random
+  eval_pool_sampling: stride
+  seg_widths: [512, 512]
+  rot_widths: [1024, 256]
+  rot_fc_width: 256
+  rot_dropout: 0.2
+  res_widths: [128, 256, 512]
+  res_fc_widths: [256, 128]
+  res_dropout: 0.2
+  num_head_points: 1000
+
+loss:
+  _target_: fsnet.models.losses.FSNetLoss
+  seg: 0.001
+  rec: 1.0                  # 0: no observed-point reconstruction (OPR off)
+  rot: 0.001
+  res: 1.0
+  red_weight: 1.0           # lambda_r for asymmetric objects (0 for circularly symmetric ones)
+
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 0.001
+  weight_decay: 0.0
+
+scheduler:
+  _target_: torch.optim.lr_scheduler.StepLR
+  _partial_: true
+  step_size: 10             # epochs
+  gamma: 0.5

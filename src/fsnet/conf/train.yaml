@@ -1,0 +1,22 @@
+# fsnet-train: FS-Net shape network on per-object point samples.
+#   fsnet-train +experiment=med5                     (synthetic default data, generated when missing)
+#   fsnet-train data=nocs data.root=/path/to/NOCS    (real NOCS-REAL)
+#   fsnet-train -m +experiment=med1,med2,med3,med4,med5
+defaults:
+  - _self_
+  - paths: default
+  - hydra: default
+  - data: synthetic
+  - model: fsnet
+  - trainer: cpu
+  - callbacks: default
+  - logger: tensorboard
+  - debug: null
+
+task_name: train
+seed: 42
+train: true
+test: true                  # evaluate the best (else last) checkpoint on the test split after training
+ckpt_path: null             # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
+generate_data: true         # generate the synthetic default with fsnet-synth's config when data.root is missing
+synth_preset: demo          # preset of conf/preset/ used for that generation

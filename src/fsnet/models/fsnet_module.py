@@ -1,0 +1,187 @@
+"""``FSNetModule``: the LightningModule that trains and evaluates the FS-Net shape network."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from fsnet.geometry.boxes import make_rt
+from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, headline
+from fsnet.models.losses import LOSS_TERMS, FSNetLoss
+from fsnet.models.prediction import predict_pose
+
+EVAL_IOU_MODES: tuple[str, ...] = ("nocs_legacy", "exact")
+"""Every evaluation reports the published (legacy) IoU and the exact one."""
+
+
+class FSNetModule(L.LightningModule):
+    """Trains :class:`fsnet.models.components.fsnet_net.FSNet` on per-object batches of
+    :class:`fsnet.data.nocs_datamodule.NocsDataModule`; validates and tests with the NOCS metric per frame.
+
+    Args:
+        net: the shape network.
+        loss: the weighted loss.
+        optimizer: partial optimizer (``params`` missing), e.g. Adam lr 1e-3.
+        scheduler: partial LR scheduler (``optimizer`` missing) or None, e.g. StepLR(10, 0.5).
+        rotation_method: ``svd`` or ``orthogonal``: rotation from the two vectors at inference.
+        heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
+            (the predicted segmentation in evaluation).
+        vis_objects: how many objects of the first validation batch the image callback draws.
+    """
+
+    def __init__(self, net: nn.Module, loss: FSNetLoss, optimizer: Callable, scheduler: Callable | None = None,
+                 rotation_method: str = "svd", heads_on_gt_mask: bool = True, vis_objects: int = 8) -> None:
+        super().__init__()
+        # Plain values only: checkpoints must load with torch.load(weights_only=True).
+        self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.net = net
+        self.loss = loss
+        self.metrics = nn.ModuleDict({
+            # Frames are gathered to every rank before the update (a frame's objects may be spread over
+            # ranks by the sampler), so the metric itself must not sync again.
+            stage: nn.ModuleDict({mode: NocsPoseMAP(iou_mode=mode, sync_on_compute=False)
+                                  for mode in EVAL_IOU_MODES})
+            for stage in ("val", "test")
+        })
+        self._frames: dict[str, dict[int, dict[str, Any]]] = {"val": {}, "test": {}}
+        self.dropped = {"train": 0, "val": 0, "test": 0}
+        self.vis_batch: dict[str, Any] | None = None
+        self.last_results: dict[str, dict[str, dict[str, float]]] = {}
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        mask = batch["labels"] == 1 if self.training and self.hparams.heads_on_gt_mask else None
+        return self.net(batch["points"], batch["category"], object_mask=mask)
+
+    # -------------------------------------------------------------------------------------- training
+    def _step(self, batch: Mapping[str, Any], stage: str) -> tuple[torch.Tensor | None, dict | None]:
+        self.dropped[stage] += int(batch.get("dropped", 0))
+        n = len(batch["category"])
+        if n == 0:  # every sample of the batch had too few object points
+            return None, None
+        outputs = self(batch)
+        terms = self.loss(outputs, batch)
+        for name in (*LOSS_TERMS, "total"):
+            self.log(f"{stage}/loss_{name}", terms[name], batch_size=n, on_step=stage == "train",
+                     on_epoch=True, prog_bar=name == "total", sync_dist=stage != "train")
+        return terms["total"], outputs
+
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
+        loss, _ = self._step(batch, "train")
+        return loss
+
+    def on_train_epoch_end(self) -> None:
+        self._log_dropped("train")
+
+    def _log_dropped(self, stage: str) -> None:
+        self.log(f"{stage}/dropped_samples", float(self.dropped[stage]), reduce_fx="sum", sync_dist=True)
+        self.dropped[stage] = 0
+
+    # ----------------------------------------------------------------------------------- evaluation
+    def _eval_step(self, batch: Mapping[str, Any], batch_idx: int, stage: str) -> None:
+        _, outputs = self._step(batch, stage)
+        if outputs is None:
+            return
+        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method)
+        rt = make_rt(pose["R"], pose["T"]).cpu().numpy()
+        size = pose["size"].cpu().numpy()
+        frames = self._frames[stage]
+        for i, f in enumerate(batch["frame_index"].tolist()):
+            entry = frames.setdefault(f, {"gt": batch["frame_gt"][i], "pred": defaultdict(list)})
+            entry["pred"]["RTs"].append(rt[i])
+            entry["pred"]["scales"].append(size[i])
+            entry["pred"]["class_ids"].append(int(batch["category"][i]) + 1)
+            entry["pred"]["scores"].append(float(batch["score"][i]))
+        if stage == "val" and batch_idx == 0:
+            k = self.hparams.vis_objects
+            self.vis_batch = {
+                "frame_index": batch["frame_index"][:k].cpu(), "points": batch["points"][:k].cpu(),
+                "labels": batch["labels"][:k].cpu(), "recon": outputs["recon"][:k].detach().cpu(),
+                "recon_target": batch["recon_target"][:k].cpu(),
+                "pred": {key: v[:k].cpu() for key, v in pose.items()},
+                "gt": {"R": batch["R"][:k].cpu(), "T": batch["T"][:k].cpu(), "size": batch["size"][:k].cpu()},
+                "category": batch["category"][:k].cpu(),
+            }
+
+    def _eval_epoch_end(self, stage: str) -> dict[str, dict[str, dict[str, float]]]:
+        self._log_dropped(stage)
+        frames = self._with_all_frames(self._gather_frames(self._frames[stage]), stage)
+        empty = {"RTs": np.zeros((0, 4, 4)), "scales": np.zeros((0, 3)), "class_ids": np.zeros(0, np.int64),
+                 "scores": np.zeros(0)}
+        preds = [{k: np.asarray(v) for k, v in e["pred"].items()} or empty for e in frames.values()]
+        targets = [e["gt"] for e in frames.values()]
+        results = {}
+        for mode, metric in self.metrics[stage].items():
+            if preds:
+                metric.update(preds, targets)
+            if not metric.pred_count:
+                continue
+            table = headline(metric.compute())
+            metric.reset()
+            results[mode] = table
+            for key in HEADLINE_KEYS:
+                for name in ROW_NAMES:
+                    value = table[key][name]
+                    if value == value:  # NaN (no ground truth of a class) is not logged
+                        self.log(f"{stage}/{mode}/{key}/{name}", value, rank_zero_only=True)
+        if "exact" in results:
+            # One scalar to select checkpoints by: exact IoU50 and 10deg10cm, averaged over the classes present.
+            present = [results["exact"][k][n] for k in ("IoU50", "10deg10cm") for n in ROW_NAMES[:-1]
+                       if results["exact"][k][n] == results["exact"][k][n]]
+            self.log(f"{stage}/score", float(np.mean(present)) if present else 0.0, rank_zero_only=True)
+        self._frames[stage].clear()
+        self.last_results[stage] = results
+        return results
+
+    def _with_all_frames(self, frames: dict[int, dict[str, Any]], stage: str) -> dict[int, dict[str, Any]]:
+        """Add the frames none of whose objects produced a sample: their ground truth still counts."""
+        dataset = getattr(getattr(self.trainer, "datamodule", None), f"{stage}_set", None)
+        if dataset is None or self.trainer.sanity_checking:
+            return frames
+        for f in range(len(dataset.frames)):
+            if f not in frames:
+                frames[f] = {"gt": dataset.frame_targets(f), "pred": {}}
+        return frames
+
+    @staticmethod
+    def _gather_frames(frames: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
+        """Merge the per-frame predictions of all ranks (identity in a single process)."""
+        if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+            return frames
+        gathered: list[dict | None] = [None] * dist.get_world_size()
+        dist.all_gather_object(gathered, {f: {"gt": e["gt"], "pred": dict(e["pred"])} for f, e in frames.items()})
+        merged: dict[int, dict[str, Any]] = {}
+        for part in gathered:
+            for f, e in sorted(part.items()):
+                entry = merged.setdefault(f, {"gt": e["gt"], "pred": defaultdict(list)})
+                for key, values in e["pred"].items():
+                    entry["pred"][key].extend(values)
+        return dict(sorted(merged.items()))
+
+    def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, batch_idx, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        self._eval_epoch_end("val")
+
+    def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+        self._eval_step(batch, batch_idx, "test")
+
+    def on_test_epoch_end(self) -> None:
+        self._eval_epoch_end("test")
+
+    # ----------------------------------------------------------------------------------- optimiser
+    def configure_optimizers(self) -> dict[str, Any]:
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return {"optimizer": optimizer}
+        return {"optimizer": optimizer,
+                "lr_scheduler": {"scheduler": self.scheduler_factory(optimizer=optimizer), "interval": "epoch"}}
+

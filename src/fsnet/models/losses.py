@@ -1,0 +1,76 @@
+"""FS-Net training loss: L = w_seg L_seg + w_rec L_rec + w_rot L_rot + w_res L_res (paper, Sec. 3.5).
+
+- ``L_seg``: cross entropy of the per-point object/background logits.
+- ``L_rec``: Chamfer distance between the reconstructed points of the (ground-truth) object points and the
+  observed object points minus T (both metres, camera orientation).
+- ``L_rot`` (decoupled head): ``(1 - cos(green)) + lambda_r (1 - cos(red))``, the paper's cosine similarity
+  written as a loss to minimise; ``lambda_r = 0`` for circularly symmetric objects (bottle, bowl, can, mug with
+  hidden handle), whose red vector is undefined. G2L head: MSE of the 8 object-centred box corners.
+- ``L_res``: MSE of the translation and size residuals (metres).
+Default weights are the paper's 0.001 / 1 / 0.001 / 1 (``conf/model/fsnet.yaml``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fsnet.geometry.boxes import box_corners
+from fsnet.models.components.chamfer import chamfer_distance
+
+LOSS_TERMS: tuple[str, ...] = ("seg", "rec", "rot", "res")
+
+
+def cosine_loss(pred: Tensor, target: Tensor) -> Tensor:
+    """``1 - cos`` between (B, 3) predicted and target vectors, per sample (B,)."""
+    return 1.0 - F.cosine_similarity(pred, target, dim=-1, eps=1e-8)
+
+
+class FSNetLoss(nn.Module):
+    """Weighted sum of the four FS-Net loss terms.
+
+    Args:
+        seg, rec, rot, res: the weights (paper: 0.001, 1, 0.001, 1). ``rec = 0`` is the "no observed-point
+            reconstruction" ablation (the term is still logged).
+        red_weight: lambda_r for objects that are not circularly symmetric.
+    """
+
+    def __init__(self, seg: float = 0.001, rec: float = 1.0, rot: float = 0.001, res: float = 1.0,
+                 red_weight: float = 1.0) -> None:
+        super().__init__()
+        for name, value in (("seg", seg), ("rec", rec), ("rot", rot), ("res", res), ("red_weight", red_weight)):
+            if value < 0:
+                raise ValueError(f"loss weight {name} must be >= 0, got {value}")
+        self.weights = {"seg": float(seg), "rec": float(rec), "rot": float(rot), "res": float(res)}
+        self.red_weight = float(red_weight)
+
+    def forward(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Loss terms and ``total`` (scalars).
+
+        Args:
+            outputs: of :class:`fsnet.models.components.fsnet_net.FSNet`: ``seg_logits (B,N,2)``,
+                ``recon (B,N,3)``, ``green``/``red (B,3)`` or ``corners (B,8,3)``, ``t_residual``,
+                ``size_residual (B,3)``.
+            batch: ``labels (B,N)`` 0/1, ``recon_target (B,N,3)``, ``green``, ``red (B,3)``, ``symmetric (B,)``,
+                ``R (B,3,3)``, ``size``, ``t_residual``, ``size_residual (B,3)``.
+        """
+        labels = batch["labels"]
+        seg = F.cross_entropy(outputs["seg_logits"].reshape(-1, 2), labels.reshape(-1))
+        object_points = labels == 1
+        rec = chamfer_distance(outputs["recon"], batch["recon_target"], x_weights=object_points,
+                               y_weights=object_points).mean()
+        if "corners" in outputs:
+            corners = box_corners(batch["size"]) @ batch["R"].transpose(-1, -2)
+            rot = F.mse_loss(outputs["corners"], corners)
+        else:
+            red_weight = torch.where(batch["symmetric"], 0.0, self.red_weight).to(outputs["green"].dtype)
+            rot = (cosine_loss(outputs["green"], batch["green"])
+                   + red_weight * cosine_loss(outputs["red"], batch["red"])).mean()
+        res = (F.mse_loss(outputs["t_residual"], batch["t_residual"])
+               + F.mse_loss(outputs["size_residual"], batch["size_residual"]))
+        terms = {"seg": seg, "rec": rec, "rot": rot, "res": res}
+        terms["total"] = sum(self.weights[k] * terms[k] for k in LOSS_TERMS)
+        return terms

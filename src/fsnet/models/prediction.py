@@ -1,0 +1,40 @@
+"""From FS-Net outputs to poses: rotation from the two vectors, translation and size from the residuals."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor
+
+from fsnet.constants import CATEGORIES, SYMMETRIC_ABOUT_Y
+from fsnet.geometry.rotation import rotation_from_vectors
+
+
+def symmetric_categories(category: Tensor) -> Tensor:
+    """(B,) bool: category index 0..5 is circularly symmetric about y (mugs count as asymmetric: the
+    handle's visibility is unknown at test time)."""
+    table = torch.tensor([name in SYMMETRIC_ABOUT_Y for name in CATEGORIES], device=category.device)
+    return table[category]
+
+
+def predict_pose(outputs: Mapping[str, Tensor], category: Tensor, mean_size: Tensor,
+                 rotation_method: str = "svd") -> dict[str, Tensor]:
+    """Rotation (B,3,3), translation (B,3) metres and size (B,3) metres from the network outputs.
+
+    Args:
+        outputs: FSNet outputs (``green``/``red`` or ``rotation`` for the G2L head, ``translation``,
+            ``size_residual``).
+        category: (B,) long 0..5.
+        mean_size: (B, 3) metres, the category mean size the size residual is relative to.
+        rotation_method: ``svd`` (reference) or ``orthogonal`` (GPV-Pose); only green counts for symmetric
+            categories.
+    """
+    if "rotation" in outputs:
+        rotation = outputs["rotation"]
+    else:
+        rotation = rotation_from_vectors(outputs["green"].detach(), outputs["red"].detach(),
+                                         method=rotation_method, symmetric=symmetric_categories(category))
+    size = (mean_size + outputs["size_residual"].detach()).clamp_min(1e-4)
+    return {"R": rotation.detach(), "T": outputs["translation"].detach(), "size": size}
+

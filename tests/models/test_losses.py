@@ -1,0 +1,78 @@
+"""FSNetLoss: the paper's terms and weights, lambda_r = 0 for circularly symmetric objects."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from fsnet.geometry.boxes import box_corners
+from fsnet.geometry.rotation import random_rotation
+from fsnet.models.losses import FSNetLoss, cosine_loss
+
+
+def _batch(b=4, n=32, symmetric=(True, False, True, False)):
+    g = torch.Generator().manual_seed(0)
+    R = random_rotation(b, generator=g)
+    labels = (torch.rand(b, n, generator=g) > 0.3).long()
+    points = torch.randn(b, n, 3, generator=g) * 0.05
+    return {
+        "labels": labels, "recon_target": points * labels[..., None], "R": R, "green": R[:, :, 1],
+        "red": R[:, :, 0], "symmetric": torch.tensor(symmetric), "size": torch.rand(b, 3, generator=g) * 0.2 + 0.05,
+        "t_residual": torch.randn(b, 3, generator=g) * 0.01, "size_residual": torch.randn(b, 3, generator=g) * 0.01,
+    }
+
+
+def _perfect(batch):
+    sign = 2 * batch["labels"] - 1
+    logits = torch.stack([-10 * sign, 10 * sign], dim=-1).float()
+    return {"seg_logits": logits, "recon": batch["recon_target"].clone(), "green": batch["green"] * 3,
+            "red": batch["red"] * 0.5, "t_residual": batch["t_residual"].clone(),
+            "size_residual": batch["size_residual"].clone()}
+
+
+def test_perfect_outputs_give_near_zero_terms():
+    batch = _batch()
+    terms = FSNetLoss()(_perfect(batch), batch)
+    for name in ("rec", "rot", "res"):
+        assert terms[name].abs() < 1e-6, name
+    assert terms["seg"] < 1e-3
+
+
+def test_red_vector_is_ignored_for_symmetric_objects_only():
+    batch = _batch()
+    out = _perfect(batch)
+    loss = FSNetLoss()
+    base = loss(out, batch)["rot"]
+    wrong_red = dict(out, red=-out["red"])
+    # Flipping red costs 2 per asymmetric sample (1 - cos = 2), nothing for symmetric ones.
+    assert loss(wrong_red, batch)["rot"] - base == pytest.approx(2 * 2 / 4, abs=1e-5)
+    flip_green = dict(out, green=-out["green"])
+    assert loss(flip_green, batch)["rot"] - base == pytest.approx(2.0, abs=1e-5)
+
+
+def test_weights_combine_the_terms():
+    batch = _batch()
+    out = {k: v + 0.01 * torch.ones_like(v) for k, v in _perfect(batch).items()}
+    loss = FSNetLoss(seg=0.001, rec=1.0, rot=0.001, res=1.0)
+    terms = loss(out, batch)
+    expected = 0.001 * terms["seg"] + terms["rec"] + 0.001 * terms["rot"] + terms["res"]
+    assert terms["total"] == pytest.approx(float(expected), rel=1e-6)
+    no_rec = FSNetLoss(rec=0.0)(out, batch)
+    assert no_rec["total"] == pytest.approx(float(expected - terms["rec"]), rel=1e-6)
+    with pytest.raises(ValueError, match="loss weight rot must be >= 0"):
+        FSNetLoss(rot=-1)
+
+
+def test_g2l_corner_loss_is_zero_at_the_true_corners():
+    batch = _batch()
+    out = _perfect(batch)
+    out["corners"] = box_corners(batch["size"]) @ batch["R"].transpose(-1, -2)
+    assert FSNetLoss()(out, batch)["rot"] < 1e-12
+    out["corners"] = out["corners"] + 0.01
+    assert FSNetLoss()(out, batch)["rot"] == pytest.approx(1e-4, rel=1e-4)
+
+
+def test_cosine_loss_is_scale_invariant():
+    v = torch.tensor([[1.0, 2.0, 3.0]])
+    assert cosine_loss(5 * v, v).item() == pytest.approx(0.0, abs=1e-6)
+    assert cosine_loss(-v, v).item() == pytest.approx(2.0, abs=1e-6)

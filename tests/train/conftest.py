@@ -1,0 +1,49 @@
+"""A tiny synthetic dataset and the composed training config for fast CPU runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from fsnet.utils.config import compose_config
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    from fsnet.synth.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("synthetic") / "data"
+    cfg = compose_config("synth", [f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4",
+                                   "camera.width=160", "camera.height=120", "workers=1", "progress=false",
+                                   "models.train_per_category=1", "models.test_per_category=1"])
+    cfg = OmegaConf.to_container(cfg, resolve=False)
+    cfg.pop("hydra", None)
+    generate_dataset(OmegaConf.create(cfg))
+    GlobalHydra.instance().clear()
+    return root
+
+
+def tiny_overrides(root: Path, out: Path, *extra: str) -> list[str]:
+    """Overrides for a seconds-long CPU run on the tiny dataset, outputs under ``out``."""
+    return [f"data.root={root}", f"paths.log_dir={out}", "model=fsnet_tiny", "data.batch_size=4",
+            "data.num_workers=0", "data.persistent_workers=false", "data.val_frames=2",
+            "data.train_points.n_points=128", "data.train_points.min_object_points=10",
+            "~callbacks.progress_bar", "~callbacks.lr_monitor", "~callbacks.pose_images",
+            "trainer.enable_progress_bar=false", "~logger.tensorboard",
+            "callbacks.model_checkpoint.monitor=null", "hydra.job.chdir=false", *extra]
+
+
+@pytest.fixture()
+def make_cfg(tiny_root, tmp_path):
+    """Compose ``conf/train.yaml`` for a tiny run; clears Hydra's global state afterwards."""
+    def _make(*extra: str):
+        cfg = compose_config("train", tiny_overrides(tiny_root, tmp_path, *extra))
+        # paths.output_dir points at hydra:runtime.output_dir, which only exists inside a Hydra app.
+        OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
+        return cfg
+
+    yield _make
+    GlobalHydra.instance().clear()

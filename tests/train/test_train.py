@@ -1,0 +1,129 @@
+"""fsnet-train: experiments compose and instantiate, a run trains, seeds repeat, resuming is exact."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.errors import ConfigCompositionException
+from hydra.utils import instantiate
+
+from fsnet.cli.train import train
+from fsnet.utils.config import CONFIG_DIR, compose_config
+
+EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
+# The paper's ablation table: (3DGC, DEF, OPR, DR).
+ABLATION = {"g2l": (0, 1, 0, 0), "g2l_dr": (0, 1, 0, 1), "med1": (1, 1, 0, 0), "med2": (1, 1, 1, 0),
+            "med3": (1, 1, 0, 1), "med4": (1, 0, 1, 1), "med5": (1, 1, 1, 1)}
+
+
+def test_every_ablation_has_an_experiment():
+    assert set(ABLATION) <= set(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_composes_instantiates_and_sets_the_switches(make_cfg, name):
+    cfg = make_cfg(f"+experiment={name}")
+    model = instantiate(cfg.model, _convert_="all")
+    datamodule = instantiate(cfg.data, _convert_="all")
+    if name in ABLATION:
+        gc3d, deform, opr, dr = ABLATION[name]
+        assert model.net.encoder_kind == ("3dgc" if gc3d else "pointnet")
+        assert model.net.rotation_kind == ("decoupled" if dr else "g2l")
+        assert (model.loss.weights["rec"] > 0) == bool(opr)
+        assert datamodule.augment_cfg.deform == bool(deform)
+    assert cfg.task_name == name
+
+
+def test_experiment_needs_the_plus_and_paper_defaults():
+    cfg = compose_config("train", ["+experiment=med5"])
+    assert list(cfg.model.loss[k] for k in ("seg", "rec", "rot", "res")) == [0.001, 1.0, 0.001, 1.0]
+    assert cfg.model.optimizer.lr == 1e-3 and cfg.model.scheduler.step_size == 10
+    assert cfg.model.scheduler.gamma == 0.5 and cfg.trainer.max_epochs == 50
+    with pytest.raises(ConfigCompositionException):
+        compose_config("train", ["experiment=med5"])
+
+
+def test_fast_dev_run_trains_validates_and_tests(make_cfg):
+    cfg = make_cfg("+experiment=med5", "debug=fdr")
+    results = train(cfg)
+    table = results["test"]["exact"]
+    assert set(table) >= {"IoU25", "IoU50", "10deg10cm"} and "mean" in table["IoU50"]
+
+
+def _weights_after(cfg) -> dict[str, torch.Tensor]:
+    import lightning as L
+
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = instantiate(cfg.data, _convert_="all")
+    model = instantiate(cfg.model, _convert_="all")
+    callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=False)
+    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+SHORT = ("+experiment=med5", "trainer.max_epochs=2", "trainer.limit_train_batches=3",
+         "trainer.limit_val_batches=1", "trainer.num_sanity_val_steps=0", "test=false")
+
+
+def test_same_seed_same_run_different_seed_different_run(make_cfg):
+    a = _weights_after(make_cfg(*SHORT))
+    b = _weights_after(make_cfg(*SHORT))
+    c = _weights_after(make_cfg(*SHORT, "seed=7"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a if a[k].is_floating_point())
+
+
+def test_resume_from_last_checkpoint_reaches_the_same_state(make_cfg, tmp_path):
+    # Every source of randomness stays on (box jitter, cut centre, point sampling, augmentation, pooling);
+    # step_size=1 makes the LR scheduler's state matter too.
+    short = (*SHORT, "model.scheduler.step_size=1")
+    straight = _weights_after(make_cfg(*short))
+    after_first = _weights_after(make_cfg(*short, "trainer.max_epochs=1",
+                                          f"callbacks.model_checkpoint.dirpath={tmp_path / 'ck'}"))
+    last = tmp_path / "ck" / "last.ckpt"
+    checkpoint = torch.load(last, weights_only=True)
+    assert all(torch.equal(checkpoint["state_dict"][k], after_first[k]) for k in after_first)
+    assert checkpoint["epoch"] == 0 and "rng_states" in checkpoint and checkpoint["lr_schedulers"]
+    resumed = _weights_after(make_cfg(*short, f"ckpt_path={last}"))
+    assert not all(torch.equal(after_first[k], resumed[k]) for k in after_first)  # it did train on
+    differ = [k for k in straight if not torch.equal(straight[k], resumed[k])]
+    assert not differ, f"the resumed run ends with other values in {len(differ)} tensors, e.g. {differ[:3]}"
+
+
+def test_rng_states_come_back_when_a_fit_loads_the_checkpoint_only():
+    import random
+    from types import SimpleNamespace
+
+    import numpy as np
+    from lightning.pytorch.trainer.states import TrainerFn
+
+    from fsnet.callbacks.rng_state import RngStateCheckpoint, restore_rng_states
+
+    def trainer(fn):
+        return SimpleNamespace(state=SimpleNamespace(fn=fn))
+
+    callback, checkpoint = RngStateCheckpoint(), {}
+    torch.manual_seed(0), np.random.seed(0), random.seed(0)
+    callback.on_save_checkpoint(trainer(TrainerFn.FITTING), None, checkpoint)
+    expected = (torch.rand(3), np.random.rand(3), random.random())
+    callback.on_load_checkpoint(trainer(TrainerFn.TESTING), None, checkpoint)
+    assert not torch.equal(torch.rand(3), expected[0])
+    callback.on_load_checkpoint(trainer(TrainerFn.FITTING), None, checkpoint)
+    assert torch.equal(torch.rand(3), expected[0]) and np.array_equal(np.random.rand(3), expected[1])
+    assert random.random() == expected[2]
+    with pytest.raises(ValueError, match=r"missing \['numpy', 'python'\]"):
+        restore_rng_states({"torch": torch.get_rng_state()})
+
+
+def test_installed_commands_find_their_configs_from_any_directory(tmp_path: Path):
+    bin_dir = Path(sys.executable).parent
+    for command in ("fsnet-train", "fsnet-synth"):
+        proc = subprocess.run([str(bin_dir / command), "--cfg", "job"], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert "paths:" in proc.stdout
