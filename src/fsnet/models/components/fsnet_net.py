@@ -1,0 +1,285 @@
+"""The FS-Net shape network: 3DGC encoder, segmentation + observed-point reconstruction, rotation
+decoders and the residual PointNet, as one ``nn.Module``.
+
+Data flow (defaults = paper widths)::
+
+    points (B, N, 3) --3DGC encoder--> 5 layers (128, 128 @ N; 256, 256 @ N/4; 512 @ N/16), global (512)
+    seg head:      [layers upsampled, global, one-hot] -> 512 -> 512 -> 2 logits + 3 recon coords per point
+    selection:     M object points (ground-truth mask if given, else predicted): :func:`select_head_points`
+    rotation head: [layers upsampled, one-hot] of the M points -> green/red vectors (or 8 box corners)
+    residual net:  the M points minus the object centroid -> T - centroid, size - category mean size
+
+Every per-point head's first layer is evaluated per encoder resolution
+(:meth:`fsnet.models.components.gcn3d.PointFeatures.project`), which is the same linear map as on the
+concatenated 1286/1798-wide feature but skips the upsampled copies. ``experiments/bench_shape_net.py``
+holds the straightforward formulation and the tests check that both give the same outputs and gradients.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fsnet.constants import NUM_CATEGORIES
+from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, gather_points
+from fsnet.models.components.pointnet import PointMLP, PointNetEncoder, ResidualPointNet
+from fsnet.models.components.rotation_heads import RotationHead
+
+ENCODERS = ("3dgc", "pointnet")
+
+
+def select_head_points(
+    mask: Tensor, num_points: int, random: bool, generator: torch.Generator | None = None
+) -> tuple[Tensor, Tensor]:
+    """A fixed number of object points per batch element, so the heads stay batched.
+
+    The object points are put in an order (input order when ``random`` is False, a random permutation
+    from ``generator`` when True) and ``num_points`` positions are taken evenly spread over them
+    (``pos = j * count // num_points``): with at least ``num_points`` object points that is a subset
+    without repetition (a uniformly random one when ``random``), with fewer every point is used
+    ``floor`` or ``ceil(num_points / count)`` times. A row without any object point falls back to all points.
+
+    Args:
+        mask: (B, N) bool, True for object points.
+        num_points: M.
+        random: draw the order at random (training) or keep the input order (eval, deterministic).
+        generator: random source when ``random`` (global RNG when None).
+
+    Returns:
+        ``(index, mask)``: (B, M) long indices into N, and the (B, N) bool mask actually used.
+    """
+    if mask.dim() != 2 or mask.dtype != torch.bool:
+        raise ValueError(
+            f"select_head_points: expected a (B, N) bool mask, got {tuple(mask.shape)} {mask.dtype}"
+        )
+    if num_points < 1:
+        raise ValueError(f"select_head_points: expected num_points >= 1, got {num_points}")
+    b, n = mask.shape
+    mask = mask | ~mask.any(dim=1, keepdim=True)
+    if random:
+        key = torch.rand(b, n, generator=generator, device=mask.device)
+    else:
+        key = torch.zeros(b, n, device=mask.device)
+    order = key.masked_fill(~mask, 2.0).argsort(dim=1, stable=True)  # object points first
+    count = mask.sum(dim=1, keepdim=True)
+    pos = torch.arange(num_points, device=mask.device).unsqueeze(0) * count // num_points
+    return order.gather(1, pos), mask
+
+
+class SegReconHead(nn.Module):
+    """Per-point MLP giving 2 segmentation logits and 3 reconstructed coordinates per point.
+
+    Input per point: ``[encoder layers (upsampled), global feature, category one-hot]``.
+
+    Args:
+        point_dim: width of the concatenated encoder layers.
+        global_dim: width of the global feature.
+        num_categories: length of the one-hot.
+        widths: hidden channels (paper: 512, 512), each with BatchNorm + ReLU.
+    """
+
+    def __init__(self, point_dim: int, global_dim: int, num_categories: int, widths=(512, 512)):
+        super().__init__()
+        widths = tuple(int(w) for w in widths)
+        self.point_dim = point_dim
+        self.first = nn.Linear(point_dim + global_dim + num_categories, widths[0])
+        self.first_norm = nn.BatchNorm1d(widths[0])
+        self.rest = PointMLP(widths[0], widths[1:]) if len(widths) > 1 else None
+        self.out = nn.Linear(widths[-1], 5)
+
+    def _from_first(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        b, n, _ = h.shape
+        h = F.relu(self.first_norm(h.reshape(b * n, -1)), inplace=True).view(b, n, -1)
+        if self.rest is not None:
+            h = self.rest(h)
+        out = self.out(h)
+        return out[..., :2], out[..., 2:]
+
+    def forward(self, features: PointFeatures, one_hot: Tensor) -> tuple[Tensor, Tensor]:
+        """Fast path. Args: features of all points; one_hot (B, num_categories).
+
+        Returns:
+            ``(seg_logits (B, N, 2), recon (B, N, 3))``.
+        """
+        w = self.first.weight
+        per_object = torch.cat([features.global_feature, one_hot.to(w.dtype)], dim=1)
+        bias = torch.addmm(self.first.bias, per_object, w[:, self.point_dim :].t())
+        return self._from_first(features.project(w[:, : self.point_dim], biases=bias))
+
+    def forward_dense(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Straightforward path on x: (B, N, point_dim + global_dim + num_categories)."""
+        return self._from_first(self.first(x))
+
+
+class FSNet(nn.Module):
+    """FS-Net shape network (segmentation, observed-point reconstruction, rotation, residuals).
+
+    Args:
+        num_categories: number of object categories (one-hot length).
+        encoder: ``3dgc`` (paper) or ``pointnet`` (G2L ablation: coordinates through a shared MLP).
+        rotation_head: ``decoupled`` (paper: green + red vectors) or ``g2l`` (8 box corners + Kabsch).
+        encoder_widths: the 5 encoder layer widths.
+        supports: 3DGC support directions per kernel.
+        neighbors: 3DGC k (after pooling ``min(k, N_l // 8)``).
+        pool_rate: 3DGC pooling rate.
+        pool_neighbors: 3DGC pooling max over this many nearest neighbours.
+        train_pool_sampling: pooling choice in training mode (``random`` default, ``fps``, ``stride``).
+        eval_pool_sampling: pooling choice in eval mode (``stride`` default, ``fps``); deterministic.
+        final_bn_relu: BatchNorm + ReLU after the last graph conv.
+        seg_widths: hidden widths of the segmentation/reconstruction MLP.
+        rot_widths: per-point widths of each rotation decoder.
+        rot_fc_width: FC width of each rotation decoder.
+        rot_dropout: dropout of the rotation decoders.
+        res_widths: shared-MLP widths of the residual PointNet.
+        res_fc_widths: FC widths of the residual PointNet.
+        res_dropout: dropout of the residual PointNet.
+        num_head_points: M, points selected as object for the rotation head and the residual net.
+        chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
+    """
+
+    def __init__(
+        self,
+        num_categories: int = NUM_CATEGORIES,
+        encoder: str = "3dgc",
+        rotation_head: str = "decoupled",
+        encoder_widths: tuple[int, ...] | list[int] = (128, 128, 256, 256, 512),
+        supports: int = 7,
+        neighbors: int = 10,
+        pool_rate: int = 4,
+        pool_neighbors: int = 4,
+        train_pool_sampling: str = "random",
+        eval_pool_sampling: str = "stride",
+        final_bn_relu: bool = True,
+        seg_widths: tuple[int, ...] | list[int] = (512, 512),
+        rot_widths: tuple[int, int] | list[int] = (1024, 256),
+        rot_fc_width: int = 256,
+        rot_dropout: float = 0.2,
+        res_widths: tuple[int, ...] | list[int] = (128, 256, 512),
+        res_fc_widths: tuple[int, ...] | list[int] = (256, 128),
+        res_dropout: float = 0.2,
+        num_head_points: int = 1000,
+        chunk_elems: int | None = None,
+    ):
+        super().__init__()
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {ENCODERS}, got {encoder!r}")
+        if num_categories < 1 or num_head_points < 1:
+            raise ValueError(
+                f"FSNet: bad num_categories={num_categories} or num_head_points={num_head_points}"
+            )
+        self.num_categories, self.num_head_points = num_categories, num_head_points
+        self.encoder_kind, self.rotation_kind = encoder, rotation_head
+        if encoder == "3dgc":
+            self.encoder = GCN3DEncoder(
+                encoder_widths, supports, neighbors, pool_rate, pool_neighbors,
+                train_pool_sampling, eval_pool_sampling, final_bn_relu, chunk_elems,
+            )  # fmt: skip
+        else:
+            self.encoder = PointNetEncoder(encoder_widths)
+        point_dim, global_dim = self.encoder.channels, int(encoder_widths[-1])
+        self.seg_head = SegReconHead(point_dim, global_dim, num_categories, seg_widths)
+        self.rotation_head = RotationHead(
+            point_dim, num_categories, rotation_head, rot_widths, rot_fc_width, rot_dropout
+        )
+        self.residual = ResidualPointNet(num_categories, res_widths, res_fc_widths, res_dropout)
+
+    @classmethod
+    def tiny(cls, **overrides) -> FSNet:
+        """Small preset (widths / 8, 128 head points) for tests and CPU demos on ~256 input points."""
+        kwargs = dict(
+            encoder_widths=(16, 16, 32, 32, 64), seg_widths=(64, 64), rot_widths=(128, 32), rot_fc_width=32,
+            res_widths=(16, 32, 64), res_fc_widths=(32, 16), num_head_points=128,
+        )  # fmt: skip
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+    def check_inputs(self, points: Tensor, category: Tensor, object_mask: Tensor | None) -> None:
+        """Raise ValueError unless the inputs have the shapes and values :meth:`forward` expects."""
+        if points.dim() != 3 or points.shape[-1] != 3 or not points.is_floating_point():
+            raise ValueError(f"points: expected float (B, N, 3), got {tuple(points.shape)} {points.dtype}")
+        b, n, _ = points.shape
+        if n < self.encoder.min_points():
+            raise ValueError(f"points: expected at least {self.encoder.min_points()} points, got {n}")
+        if not torch.isfinite(points).all():
+            raise ValueError("points: expected finite coordinates, got NaN or inf")
+        if category.shape != (b,) or category.dtype not in (torch.int32, torch.int64):
+            raise ValueError(
+                f"category: expected integer (B,) = ({b},), got {tuple(category.shape)} {category.dtype}"
+            )
+        if b and (category.min() < 0 or category.max() >= self.num_categories):
+            raise ValueError(
+                f"category: expected values in 0..{self.num_categories - 1}, got {category.tolist()}"
+            )
+        if object_mask is not None and (object_mask.shape != (b, n) or object_mask.dtype != torch.bool):
+            raise ValueError(
+                f"object_mask: expected bool (B, N) = ({b}, {n}), "
+                f"got {tuple(object_mask.shape)} {object_mask.dtype}"
+            )
+
+    def select(
+        self, seg_logits: Tensor, object_mask: Tensor | None, generator: torch.Generator | None
+    ) -> tuple[Tensor, Tensor]:
+        """Points for the rotation head and the residual net: the ground-truth ``object_mask`` when given,
+        else the predicted one (object logit > background logit); random order in training mode,
+        deterministic in eval mode (see :func:`select_head_points`).
+        """
+        mask = object_mask if object_mask is not None else seg_logits[..., 1] > seg_logits[..., 0]
+        return select_head_points(mask, self.num_head_points, self.training, generator)
+
+    def residuals(self, points: Tensor, one_hot: Tensor, index: Tensor, mask: Tensor) -> dict[str, Tensor]:
+        """Residual PointNet on the selected points, centred by the centroid of the mask's points."""
+        w = mask.to(points.dtype).unsqueeze(-1)
+        centroid = (points * w).sum(dim=1) / w.sum(dim=1)
+        t_res, s_res = self.residual(gather_points(points, index) - centroid.unsqueeze(1), one_hot)
+        return {
+            "t_residual": t_res,
+            "size_residual": s_res,
+            "centroid": centroid,
+            "translation": centroid + t_res,
+        }
+
+    def forward(
+        self,
+        points: Tensor,
+        category: Tensor,
+        object_mask: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, Tensor]:
+        """Run the network.
+
+        Args:
+            points: (B, N, 3) metres, camera frame (the crop, object and background).
+            category: (B,) long, category index 0..num_categories-1 (class id - 1).
+            object_mask: optional (B, N) bool ground-truth object points; when given (training) the rotation
+                head and the residual net use it, else the predicted segmentation.
+            generator: random source of the training-mode choices (pooling, point selection); the global
+                RNG when None. Eval mode draws nothing.
+
+        Returns:
+            dict with
+            ``seg_logits`` (B, N, 2) background/object logits;
+            ``recon`` (B, N, 3) reconstructed observed points minus T, camera orientation, metres;
+            ``green``, ``red`` (B, 3) unnormalised predicted object y and x axes in the camera frame;
+            ``corners`` (B, 8, 3), ``rotation`` (B, 3, 3): g2l head only;
+            ``t_residual`` (B, 3) T - centroid; ``size_residual`` (B, 3) size - category mean size, metres;
+            ``centroid`` (B, 3) mean of the object points the heads used (``head_mask``);
+            ``translation`` (B, 3) centroid + t_residual;
+            ``head_index`` (B, M) the selected points; ``head_mask`` (B, N) the mask they came from;
+            ``global_feature`` (B, C).
+        """
+        self.check_inputs(points, category, object_mask)
+        one_hot = F.one_hot(category.long(), self.num_categories).to(points.dtype)
+        feats = self.encoder(points, generator)
+        seg_logits, recon = self.seg_head(feats, one_hot)
+        index, mask = self.select(seg_logits, object_mask, generator)
+        out = {"seg_logits": seg_logits, "recon": recon}
+        out.update(self.rotation_head(feats, one_hot, index))
+        out.update(self.residuals(points, one_hot, index, mask))
+        out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
+        return out
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)

@@ -1,0 +1,252 @@
+"""The full FS-Net network: shapes, same maths as the straightforward formulation, invariances, selection."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from fsnet.geometry.boxes import box_corners
+from fsnet.models.components.fsnet_net import FSNet, count_parameters, select_head_points
+from fsnet.models.components.rotation_heads import box_corner_targets, rotation_from_box_corners
+
+N = 256
+ABLATIONS = [
+    dict(encoder="3dgc", rotation_head="decoupled"),
+    dict(encoder="3dgc", rotation_head="g2l"),
+    dict(encoder="pointnet", rotation_head="decoupled"),
+    dict(encoder="pointnet", rotation_head="g2l"),
+]
+
+
+def _straightforward():
+    path = Path(__file__).resolve().parents[2] / "experiments" / "bench_shape_net.py"
+    spec = importlib.util.spec_from_file_location("bench_shape_net", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.straightforward_forward
+
+
+def _inputs(b=3, n=N, seed=0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    pts = (torch.randn(b, n, 3, generator=g) * 0.05 + torch.tensor([0.05, -0.02, 0.75])).to(dtype)
+    cat = torch.randint(0, 6, (b,), generator=g)
+    mask = torch.rand(b, n, generator=g) < 0.45
+    return pts, cat, mask
+
+
+def _model(seed=0, **kw):
+    torch.manual_seed(seed)
+    model = FSNet.tiny(**kw).double()
+    for m in model.modules():  # non-trivial running statistics so eval mode is a real test
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    return model
+
+
+def _loss(out):
+    keys = [
+        k
+        for k in ("seg_logits", "recon", "green", "red", "corners", "t_residual", "size_residual")
+        if k in out
+    ]
+    return sum((out[k] * torch.linspace(0.5, 1.5, out[k].numel(), dtype=out[k].dtype).view_as(out[k])).sum()
+               for k in keys if out[k].requires_grad)  # fmt: skip
+
+
+@pytest.mark.parametrize("kw", ABLATIONS)
+def test_output_shapes(kw):
+    model = _model(**kw).eval()
+    pts, cat, mask = _inputs()
+    out = model(pts, cat, mask)
+    b, m = 3, model.num_head_points
+    want = {"seg_logits": (b, N, 2), "recon": (b, N, 3), "green": (b, 3), "red": (b, 3), "t_residual": (b, 3),
+            "size_residual": (b, 3), "centroid": (b, 3), "translation": (b, 3), "head_index": (b, m),
+            "head_mask": (b, N), "global_feature": (b, 64)}  # fmt: skip
+    if kw["rotation_head"] == "g2l":
+        want.update(corners=(b, 8, 3), rotation=(b, 3, 3))
+    assert {k: tuple(v.shape) for k, v in out.items()} == want
+
+
+@pytest.mark.parametrize("kw", ABLATIONS + [dict(eval_pool_sampling="fps", train_pool_sampling="fps")])
+@pytest.mark.parametrize("train", [False, True])
+def test_fast_equals_straightforward_outputs_and_gradients(kw, train):
+    straightforward = _straightforward()
+    model = _model(**kw).train(train)
+    pts, cat, mask = _inputs(seed=1)
+    gt = mask if train else None
+    torch.manual_seed(7)  # dropout, pooling and selection draw in the same order in both
+    fast = model(pts, cat, gt)
+    torch.manual_seed(7)
+    ref = straightforward(model, pts, cat, gt)
+    assert fast.keys() == ref.keys()
+    for k in fast:
+        assert torch.allclose(fast[k], ref[k], atol=1e-10, rtol=0), k
+    params = [p for p in model.parameters()]
+    g_fast = torch.autograd.grad(_loss(fast), params, allow_unused=True)
+    g_ref = torch.autograd.grad(_loss(ref), params, allow_unused=True)
+    scale = max(g.abs().max().item() for g in g_ref if g is not None)
+    for (name, _), a, b in zip(model.named_parameters(), g_fast, g_ref, strict=True):
+        assert (a is None) == (b is None), name
+        if a is not None:
+            assert torch.allclose(a, b, atol=1e-10 * scale, rtol=1e-8), name
+
+
+@pytest.mark.parametrize("kw", ABLATIONS)
+def test_gradients_reach_all_parameters(kw):
+    model = _model(**kw).eval()  # eval: BatchNorm uses running stats, so biases before it get gradients too
+    pts, cat, mask = _inputs(seed=2)
+    _loss(model(pts, cat, mask)).backward()
+    dead = [n for n, p in model.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert dead == []
+
+
+def test_training_step_gradients_finite_and_present():
+    model = _model().train()
+    pts, cat, mask = _inputs(seed=3)
+    _loss(model(pts, cat, mask, generator=torch.Generator().manual_seed(0))).backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_eval_is_deterministic_and_training_is_seeded():
+    model = _model().eval()
+    pts, cat, _ = _inputs(seed=4)
+    a, b = model(pts, cat), model(pts, cat)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    model.train()
+    for dec in model.rotation_head.decoders.values():  # dropout draws from the global RNG
+        dec.dropout.p = 0.0
+    model.residual.dropout.p = 0.0
+    outs = [model(pts, cat, generator=torch.Generator().manual_seed(s)) for s in (1, 1, 2)]
+    assert torch.equal(outs[0]["seg_logits"], outs[1]["seg_logits"])
+    assert not torch.equal(outs[0]["seg_logits"], outs[2]["seg_logits"])  # the pooling choice changed
+
+
+def test_parameter_count_at_paper_widths():
+    model = FSNet()
+    n = count_parameters(model)
+    print(f"FSNet parameters at paper widths: {n / 1e6:.3f} M")
+    assert 6.5e6 < n < 8.0e6
+    assert 2 * 1.6e6 < count_parameters(model.rotation_head) < 2 * 1.7e6  # two decoders of ~1.65 M
+
+
+def test_permutation_equivariance_with_fps_pooling():
+    model = _model(eval_pool_sampling="fps").eval()
+    pts, cat, mask = _inputs(seed=5)
+    mask[:, 100:] = False  # <= num_head_points object points: the selection covers all of them
+    perm = torch.randperm(N, generator=torch.Generator().manual_seed(0))
+    a, b = model(pts, cat, mask), model(pts[:, perm], cat, mask[:, perm])
+    for k in ("seg_logits", "recon"):
+        assert torch.allclose(a[k][:, perm], b[k], atol=1e-10)
+    for k in ("green", "red", "t_residual", "size_residual", "centroid", "global_feature"):
+        assert torch.allclose(a[k], b[k], atol=1e-10), k
+
+
+def test_shift_invariance_of_the_3dgc_network():
+    model = _model().eval()
+    pts, cat, mask = _inputs(seed=6)
+    shift = torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64)
+    a, b = model(pts, cat, mask), model(pts + shift, cat, mask)
+    for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
+        assert torch.allclose(a[k], b[k], atol=1e-9), k
+    assert torch.allclose(a["translation"] + shift, b["translation"], atol=1e-9)
+
+
+def test_rotation_changes_the_rotation_outputs():
+    model = _model().eval()
+    pts, cat, mask = _inputs(seed=7)
+    q, _ = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
+    centre = pts.mean(dim=1, keepdim=True)
+    rotated = (pts - centre) @ q.t() + centre
+    assert (model(pts, cat, mask)["green"] - model(rotated, cat, mask)["green"]).abs().max() > 1e-4
+
+
+def test_predicted_mask_used_without_ground_truth():
+    model = _model().eval()
+    pts, cat, _ = _inputs(seed=8)
+    out = model(pts, cat)
+    seg = out["seg_logits"]
+    predicted = seg[..., 1] > seg[..., 0]
+    expect = predicted | ~predicted.any(dim=1, keepdim=True)
+    assert torch.equal(out["head_mask"], expect)
+    w = expect.double().unsqueeze(-1)
+    assert torch.allclose(out["centroid"], (pts * w).sum(1) / w.sum(1))
+
+
+# ---------------------------------------------------------------------------------------- selection
+
+
+def test_select_head_points_deterministic_spread():
+    mask = torch.zeros(3, 20, dtype=torch.bool)
+    mask[0, [2, 5, 7]] = True  # fewer than M: every point used floor/ceil(M / count) times
+    mask[1, :15] = True  # more than M: a subset without repetition
+    idx, used = select_head_points(mask, 8, random=False)
+    assert torch.equal(used[:2], mask[:2]) and used[2].all()  # an empty row falls back to all points
+    counts = torch.bincount(idx[0], minlength=20)
+    assert set(counts[[2, 5, 7]].tolist()) <= {2, 3} and counts.sum() == 8 and counts[~mask[0]].sum() == 0
+    assert idx[1].unique().numel() == 8 and mask[1, idx[1]].all()
+    assert torch.equal(idx, select_head_points(mask, 8, random=False)[0])
+
+
+def test_select_head_points_random_uses_generator():
+    mask = torch.rand(2, 50, generator=torch.Generator().manual_seed(0)) < 0.5
+    a = select_head_points(mask, 10, True, torch.Generator().manual_seed(1))[0]
+    b = select_head_points(mask, 10, True, torch.Generator().manual_seed(1))[0]
+    c = select_head_points(mask, 10, True, torch.Generator().manual_seed(2))[0]
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert all(mask[i, a[i]].all() and a[i].unique().numel() == 10 for i in range(2))
+    with pytest.raises(ValueError, match="bool mask"):
+        select_head_points(mask.float(), 10, False)
+
+
+# ----------------------------------------------------------------------------------------------- g2l
+
+
+def test_kabsch_recovers_rotation_from_box_corners():
+    g = torch.Generator().manual_seed(0)
+    q, _ = torch.linalg.qr(torch.randn(4, 3, 3, generator=g, dtype=torch.float64))
+    rot = q * torch.det(q).sign().view(4, 1, 1)
+    size = torch.rand(4, 3, generator=g, dtype=torch.float64) * 0.3 + 0.05
+    corners = box_corner_targets(rot, size) + torch.randn(4, 1, 3, generator=g, dtype=torch.float64)
+    fit = rotation_from_box_corners(corners)
+    assert torch.allclose(fit, rot, atol=1e-10)
+    assert torch.allclose(torch.det(fit), torch.ones(4, dtype=torch.float64))
+    # Corner k of the target is R applied to corner k of the geometry module's (NOCS-order) box.
+    assert torch.allclose(corners[0, 3] - corners[0].mean(0), rot[0] @ box_corners(size[0])[3])
+
+
+def test_g2l_outputs_green_red_as_rotation_columns():
+    model = _model(rotation_head="g2l").eval()
+    pts, cat, mask = _inputs(seed=9)
+    out = model(pts, cat, mask)
+    assert torch.allclose(out["rotation"], rotation_from_box_corners(out["corners"]))
+    assert torch.equal(out["green"], out["rotation"][:, :, 1]) and torch.equal(
+        out["red"], out["rotation"][:, :, 0]
+    )
+
+
+# -------------------------------------------------------------------------------------------- errors
+
+
+def test_input_errors():
+    model = _model().eval()
+    pts, cat, mask = _inputs()
+    with pytest.raises(ValueError, match="points: expected float"):
+        model(pts[..., :2], cat)
+    with pytest.raises(ValueError, match="at least"):
+        model(pts[:, :20], cat)
+    with pytest.raises(ValueError, match="finite"):
+        model(torch.where(pts > 0.8, float("nan"), pts), cat)
+    with pytest.raises(ValueError, match="values in 0..5"):
+        model(pts, cat + 6)
+    with pytest.raises(ValueError, match="category: expected integer"):
+        model(pts, cat.double())
+    with pytest.raises(ValueError, match="object_mask"):
+        model(pts, cat, mask.double())
+    with pytest.raises(ValueError, match="encoder"):
+        FSNet(encoder="dgcnn")
+    with pytest.raises(ValueError, match="rotation head"):
+        FSNet.tiny(rotation_head="quaternion")
