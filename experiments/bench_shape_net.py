@@ -1,0 +1,252 @@
+"""Speed of the FS-Net shape network on CPU: restructured (library) vs straightforward formulation.
+
+The straightforward formulation (:func:`straightforward_forward`) is written here on purpose, as the
+baseline: every 3DGC layer gathers the per-neighbour (B, N, k, S*C) tensors, pooling takes the max at every
+point before subsampling, and the heads run on the fully upsampled and concatenated per-point features.
+It uses the weights of a :class:`fsnet.models.components.fsnet_net.FSNet` and the same neighbour graphs and
+point choices, so both give the same numbers (``tests/models/test_fsnet_net.py`` checks outputs and
+gradients). The benchmark measures, in one run: the machine's fp32 matmul rate, the network's FLOPs
+(``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1 and 32 and a training step
+(forward + backward + Adam) at batch 32 for both formulations, and prints the headline last.
+
+Usage::
+
+    python experiments/bench_shape_net.py            # paper widths, 1028 points, 2 threads
+    python experiments/bench_shape_net.py --quick    # fewer repeats, straightforward step at batch 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.utils.flop_counter import FlopCounterMode
+
+from fsnet.models.components.fsnet_net import FSNet, count_parameters
+from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
+
+# ------------------------------------------------------------------------------ straightforward network
+
+
+def _naive_support_max(
+    directions: Tensor, kernel: Tensor, neighbors: Tensor, supports: int, support: Tensor | None
+) -> Tensor:
+    """sum_s max_j ReLU(cos) [* gathered support feature], on the full (B, N, k, S*C) tensor."""
+    b, n, k, _ = directions.shape
+    theta = F.relu(directions @ kernel)  # (B, N, k, S*C)
+    if support is not None:
+        theta = theta * gather_points(support, neighbors)
+    return theta.view(b, n, k, supports, -1).max(dim=2)[0].sum(dim=2)
+
+
+def _naive_encode(enc: GCN3DEncoder, topo: Topology) -> PointFeatures:
+    def conv(layer, lvl, x):
+        d, nbr = enc.conv_graph(topo, lvl)
+        c = layer.out_channels
+        out = F.linear(x, layer.weight, layer.bias)  # one linear map: centre + S supports
+        return out[..., :c] + _naive_support_max(
+            d, layer.unit_directions(), nbr, layer.supports, out[..., c:]
+        )
+
+    def bn_relu(bn, x):
+        b, n, c = x.shape
+        return F.relu(bn(x.reshape(b * n, c))).view(b, n, c)
+
+    def pool(x, lvl):
+        nbr = topo.neighbors[lvl][..., : enc.pool.neighbors]
+        pooled = gather_points(x, nbr).max(dim=2)[0]  # max at every point, then keep the sampled ones
+        return gather_points(pooled, topo.keep[lvl])
+
+    d0, n0 = enc.conv_graph(topo, 0)
+    f0 = _naive_support_max(d0, enc.surface.unit_directions(), n0, enc.surface.supports, None)
+    f1 = bn_relu(enc.norms[0], conv(enc.convs[0], 0, f0))
+    f2 = bn_relu(enc.norms[1], conv(enc.convs[1], 1, pool(f1, 0)))
+    f3 = bn_relu(enc.norms[2], conv(enc.convs[2], 1, f2))
+    f4 = conv(enc.convs[3], 2, pool(f3, 1))
+    if enc.final_bn_relu:
+        f4 = bn_relu(enc.norms[3], f4)
+    return PointFeatures([f0, f1, f2, f3, f4], list(enc.levels), topo.points, topo.up_index, f4.max(dim=1)[0])
+
+
+def straightforward_forward(
+    model: FSNet,
+    points: Tensor,
+    category: Tensor,
+    object_mask: Tensor | None = None,
+    generator: torch.Generator | None = None,
+) -> dict[str, Tensor]:
+    """Same outputs as ``model(points, category, object_mask, generator)``, computed the straightforward way.
+
+    Random choices are drawn in the same order as :meth:`FSNet.forward`, so equal generator states give
+    equal choices.
+    """
+    model.check_inputs(points, category, object_mask)
+    b, n, _ = points.shape
+    one_hot = F.one_hot(category.long(), model.num_categories).to(points.dtype)
+    if isinstance(model.encoder, GCN3DEncoder):
+        feats = _naive_encode(model.encoder, model.encoder.topology(points, generator))
+    else:
+        feats = model.encoder(points, generator)  # the PointNet encoder has nothing to restructure
+    dense = feats.dense()  # (B, N, sum of widths): every layer upsampled to every point
+    glob = feats.global_feature.unsqueeze(1).expand(b, n, -1)
+    seg_logits, recon = model.seg_head.forward_dense(
+        torch.cat([dense, glob, one_hot.unsqueeze(1).expand(b, n, -1)], -1)
+    )
+    index, mask = model.select(seg_logits, object_mask, generator)
+    x = torch.cat([gather_points(dense, index), one_hot.unsqueeze(1).expand(b, index.shape[1], -1)], -1)
+    out = {"seg_logits": seg_logits, "recon": recon}
+    out.update(model.rotation_head.forward_dense(x))
+    out.update(model.residuals(points, one_hot, index, mask))
+    out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
+    return out
+
+
+# ----------------------------------------------------------------------------------------- benchmark
+
+
+def _time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> tuple[float, float]:
+    """(median, min) wall time of ``fn`` in seconds (the min: uncontended speed)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times)
+
+
+def matmul_rate(size: int = 2048, repeats: int = 5) -> float:
+    """fp32 GEMM rate in GFLOP/s (median over repeats) at the current thread count."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    t = _time(lambda: a @ b, repeats, warmup=2)[0]
+    return 2 * size**3 / t / 1e9
+
+
+def _inputs(batch: int, num_points: int, seed: int) -> tuple[Tensor, Tensor, Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    centre = torch.tensor([0.0, 0.0, 0.8])
+    points = torch.randn(batch, num_points, 3, generator=g) * 0.06 + centre  # a ~12 cm crop at 80 cm
+    category = torch.randint(0, 6, (batch,), generator=g)
+    mask = torch.rand(batch, num_points, generator=g) < 0.6
+    return points, category, mask
+
+
+def _loss(out: dict[str, Tensor]) -> Tensor:
+    """A stand-in loss touching every output the training step uses."""
+    terms = [out[k].pow(2).mean() for k in ("seg_logits", "recon", "t_residual", "size_residual")]
+    terms += [out[k].pow(2).mean() for k in ("green", "red", "corners") if k in out and out[k].requires_grad]
+    return sum(terms)
+
+
+def _count_flops(fn: Callable[[], object]) -> int:
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--quick", action="store_true", help="short run: fewer repeats, smaller baseline step"
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--points", type=int, default=1028)
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--repeats", type=int, default=None, help="timing repeats (median is reported)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    reps = args.repeats or (2 if args.quick else 5)
+    base_batch = 8 if args.quick else args.batch  # the baseline step needs several GB at batch 32
+
+    rate = matmul_rate(repeats=reps + 2)
+    model = FSNet()
+    print(f"threads {args.threads}, points {args.points}, parameters {count_parameters(model) / 1e6:.3f} M")
+    print(f"fp32 matmul rate: {rate:.0f} GFLOP/s (2048^3 GEMM, median)")
+
+    # Same maths check (eval mode, one object batch).
+    model.eval()
+    pts, cat, mask = _inputs(4, args.points, 1)
+    with torch.no_grad():
+        fast, ref = model(pts, cat), straightforward_forward(model, pts, cat)
+    diff = max(
+        (fast[k] - ref[k]).abs().max().item() for k in ("seg_logits", "recon", "green", "red", "t_residual")
+    )
+    print(f"max |fast - straightforward| over outputs: {diff:.2e}")
+
+    # FLOPs per object (forward, eval).
+    pts1, cat1, _ = _inputs(1, args.points, 2)
+    with torch.no_grad():
+        flops_fast = _count_flops(lambda: model(pts1, cat1))
+        flops_ref = _count_flops(lambda: straightforward_forward(model, pts1, cat1))
+    print(
+        f"forward FLOPs per object (matmuls): fast {flops_fast / 1e9:.2f} G, "
+        f"straightforward {flops_ref / 1e9:.2f} G"
+    )
+
+    results = {}
+    implied = flops_fast / (rate * 1e9)
+    with torch.no_grad():
+        for batch in (1, args.batch):
+            pts, cat, _ = _inputs(batch, args.points, 3)
+            for name, fn in (
+                ("fast", model),
+                ("straightforward", lambda p, c: straightforward_forward(model, p, c)),
+            ):
+                med, best = (t / batch for t in _time(lambda fn=fn, p=pts, c=cat: fn(p, c), reps))
+                results[(name, batch)] = med
+                flops = flops_fast if name == "fast" else flops_ref
+                print(
+                    f"forward batch {batch:2d} {name:15s}: {med * 1e3:7.1f} ms/object "
+                    f"(min {best * 1e3:6.1f}), "
+                    f"{flops / med / 1e9:4.0f} GFLOP/s = {flops / med / 1e9 / rate:4.0%} of the matmul rate, "
+                    f"{med / implied:5.2f}x the time the fast FLOP count implies"
+                )
+
+    model.train()
+    steps = {}
+    for name, batch in (("fast", args.batch), ("straightforward", base_batch)):
+        pts, cat, mask = _inputs(batch, args.points, 4)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        fwd = model if name == "fast" else (lambda p, c, m: straightforward_forward(model, p, c, m))
+
+        def step(fwd=fwd, pts=pts, cat=cat, mask=mask, opt=opt):
+            opt.zero_grad(set_to_none=True)
+            _loss(fwd(pts, cat, mask)).backward()
+            opt.step()
+
+        train_flops = _count_flops(step)
+        med, best = _time(step, max(1, reps - 1) if name == "straightforward" else reps)
+        steps[name] = (med, batch)
+        print(
+            f"train step batch {batch:2d} {name:15s}: {med:6.2f} s (min {best:6.2f}; "
+            f"{med / batch * 1e3:6.1f} ms/object), "
+            f"{train_flops / batch / 1e9:5.1f} GFLOP/object, {train_flops / med / 1e9:4.0f} GFLOP/s = "
+            f"{train_flops / med / 1e9 / rate:4.0%} of the matmul rate"
+        )
+
+    fwd_ratio = results[("straightforward", 1)] / results[("fast", 1)]
+    fwd_big = results[("straightforward", args.batch)] / results[("fast", args.batch)]
+    t_fast, b_fast = steps["fast"]
+    t_ref, b_ref = steps["straightforward"]
+    step_ratio = (t_ref / b_ref) / (t_fast / b_fast)
+    print(f"speed-up forward: {fwd_ratio:.1f}x at batch 1, {fwd_big:.1f}x at batch {args.batch}")
+    scaled = f" (scaled from batch {b_ref})" if b_ref != b_fast else ""
+    print(
+        f"HEADLINE: training step at batch {b_fast}: {t_fast:.2f} s fast vs "
+        f"{t_ref * b_fast / b_ref:.2f} s straightforward{scaled} = {step_ratio:.1f}x faster; forward "
+        f"{results[('fast', 1)] * 1e3:.1f} ms/object at batch 1 = {results[('fast', 1)] / implied:.2f}x the "
+        f"{implied * 1e3:.1f} ms its {flops_fast / 1e9:.2f} GFLOP imply at {rate:.0f} GFLOP/s "
+        f"({args.threads} threads, medians)"
+    )
+
+
+if __name__ == "__main__":
+    main()
