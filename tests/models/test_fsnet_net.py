@@ -125,6 +125,18 @@ def test_eval_is_deterministic_and_training_is_seeded():
     assert not torch.equal(outs[0]["seg_logits"], outs[2]["seg_logits"])  # the pooling choice changed
 
 
+def test_training_gradients_are_reproducible():
+    model = _model().train()
+    pts, cat, mask = _inputs(seed=10)
+    grads = []
+    for _ in range(2):
+        torch.manual_seed(3)  # dropout
+        model.zero_grad()
+        _loss(model(pts, cat, mask, generator=torch.Generator().manual_seed(4))).backward()
+        grads.append([p.grad.clone() for p in model.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(*grads, strict=True))
+
+
 def test_parameter_count_at_paper_widths():
     model = FSNet()
     n = count_parameters(model)

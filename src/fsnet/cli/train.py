@@ -11,14 +11,20 @@ Examples::
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-from typing import Any
+import os
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
+# Before torch loads: idle OpenMP threads spin at every barrier by default, and with DataLoader workers (or
+# anything else) on the same cores a training step becomes ~10x slower; passive waiting costs ~5 % when idle.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from fsnet.utils.config import CONFIG_DIR, compose_config
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from fsnet.utils.config import CONFIG_DIR, compose_config  # noqa: E402
 
 
 def ensure_data(cfg: DictConfig) -> None:

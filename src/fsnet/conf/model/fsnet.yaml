@@ -1,4 +1,5 @@
-# FS-Net at the paper's widths (about 7.4 M parameters); Med5 of the ablation table.
+# FS-Net at the paper's widths (6.8 M parameters as REFERENCE.md specifies it; the paper quotes about 7.4 M).
+# Med5 of the ablation table.
 _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
 heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points

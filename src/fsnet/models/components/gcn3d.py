@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
@@ -43,10 +44,10 @@ farthest from the centroid, which makes it independent of the point order; in tr
 point), ``stride`` (every ``N // m``-th point in input order; free, deterministic, and a uniformly random
 subset whenever the input points come in random order)."""
 
-CHUNK_ELEMS_PER_THREAD = 1 << 17
-"""Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time, per intra-op
-thread (512 KiB of float32: the few such buffers of a chunk stay in the L2 cache of the CPUs this was tuned
-on; smaller chunks lose to the per-op overhead, larger ones to cache misses)."""
+DEFAULT_CHUNK_ELEMS = 1 << 17
+"""Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time (512 KiB of
+float32: the few buffers of a chunk stay in the L2 cache of the CPUs this was tuned on; smaller chunks lose
+to the per-op overhead, larger ones to cache misses)."""
 
 
 # ----------------------------------------------------------------------------------------------- geometry
@@ -233,6 +234,25 @@ def pool_sample_indices(
 # ------------------------------------------------------------------------------------ neighbour max op
 
 
+@contextmanager
+def _single_threaded():
+    """Run the enclosed torch ops on one intra-op thread (restored afterwards).
+
+    The chunk loops issue thousands of small ops; split over threads they gain little (about 10 % on two
+    cores), and when the cores are shared (data-loader workers, other jobs) every parallel region waits for a
+    descheduled thread, which made them up to 10 times slower.
+    """
+    threads = torch.get_num_threads()
+    if threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 class _SupportMax(torch.autograd.Function):
     """Chunked ``sum_s max_j ReLU(theta_ijs) * f_js`` (or ``sum_s ReLU(max_j theta_ijs)`` without features).
 
@@ -250,18 +270,20 @@ class _SupportMax(torch.autograd.Function):
         theta_buf = dirs.new_empty(step * k, sc)
         feat_buf = dirs.new_empty(step * k, sc) if feats is not None else None
         vals_buf = dirs.new_empty(step, sc)
-        for r0 in range(0, r, step):
-            p = min(r, r0 + step) - r0
-            theta = torch.mm(dirs[r0 : r0 + p].view(p * k, 3), kernel, out=theta_buf[: p * k])
-            vals = vals_buf[:p]
-            if feats is None:
-                # ReLU is monotonic: max_j ReLU(theta) = ReLU(max_j theta).
-                torch.amax(theta.view(p, k, sc), dim=1, out=vals).clamp_(min=0)
-            else:
-                theta.clamp_(min=0)
-                fg = torch.index_select(feats, 0, neighbors[r0 : r0 + p].view(-1), out=feat_buf[: p * k])
-                torch.amax(theta.mul_(fg).view(p, k, sc), dim=1, out=vals)
-            torch.sum(vals.view(p, num_supports, c), dim=1, out=out[r0 : r0 + p])
+        with _single_threaded():
+            for r0 in range(0, r, step):
+                p = min(r, r0 + step) - r0
+                theta = torch.mm(dirs[r0 : r0 + p].view(p * k, 3), kernel, out=theta_buf[: p * k])
+                vals = vals_buf[:p]
+                if feats is None:
+                    # ReLU is monotonic: max_j ReLU(theta) = ReLU(max_j theta).
+                    torch.amax(theta.view(p, k, sc), dim=1, out=vals).clamp_(min=0)
+                else:
+                    theta.clamp_(min=0)
+                    rows = neighbors[r0 : r0 + p].view(-1)
+                    fg = torch.index_select(feats, 0, rows, out=feat_buf[: p * k])
+                    torch.amax(theta.mul_(fg).view(p, k, sc), dim=1, out=vals)
+                torch.sum(vals.view(p, num_supports, c), dim=1, out=out[r0 : r0 + p])
         ctx.save_for_backward(dirs, kernel, feats, neighbors)
         ctx.num_supports = num_supports
         ctx.step = step
@@ -284,34 +306,37 @@ class _SupportMax(torch.autograd.Function):
         prod_buf = dirs.new_empty(step * k, sc) if feats is not None else None
         vals_buf = dirs.new_empty(step, 1, sc)
         cnt_buf = dirs.new_empty(step, 1, sc)
-        for r0 in range(0, r, step):
-            p = min(r, r0 + step) - r0
-            d = dirs[r0 : r0 + p].view(p * k, 3)
-            theta = torch.mm(d, kernel, out=theta_buf[: p * k])
-            vals, cnt = vals_buf[:p], cnt_buf[:p]
-            g = grad_rep[r0 : r0 + p].view(p, 1, sc)
-            # sign(x - max) is 0 at the maxima and -1 elsewhere, so sign + 1 is a float one-hot of the maxima
-            # without bool ops (slow on CPU); tied maxima share the gradient (count = k + sum of signs).
-            if feats is None:
-                torch.amax(theta.view(p, k, sc), dim=1, keepdim=True, out=vals)
-                sgn = theta.view(p, k, sc).sub_(vals).sign_()
-                g = g * vals.sign_().clamp_(min=0) / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
-                grad_theta = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g
-            else:
-                theta.clamp_(min=0)
-                fg = torch.index_select(feats, 0, neighbors[r0 : r0 + p].view(-1), out=feat_buf[: p * k])
-                prod = torch.mul(theta, fg, out=prod_buf[: p * k]).view(p, k, sc)
-                torch.amax(prod, dim=1, keepdim=True, out=vals)
-                sgn = prod.sub_(vals).sign_()
-                # A non-zero maximum comes from a neighbour with theta > 0 (ReLU derivative 1); a zero one
-                # carries no gradient (ReLU(theta) = 0 there, up to measure-zero exact zeros of f).
-                g = g * vals.sign_().abs_() / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
-                w = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g: gradient w.r.t. the product
-                grad_theta = fg.mul_(w.view(p * k, sc)) if need_kernel else None
-                if need_feats:
-                    grad_feats.index_add_(0, neighbors[r0 : r0 + p].view(-1), w.view(p * k, sc).mul_(theta))
-            if need_kernel:
-                grad_kernel.addmm_(d.t(), grad_theta.view(p * k, sc))
+        with _single_threaded():
+            for r0 in range(0, r, step):
+                p = min(r, r0 + step) - r0
+                d = dirs[r0 : r0 + p].view(p * k, 3)
+                theta = torch.mm(d, kernel, out=theta_buf[: p * k])
+                vals, cnt = vals_buf[:p], cnt_buf[:p]
+                g = grad_rep[r0 : r0 + p].view(p, 1, sc)
+                # sign(x - max) is 0 at the maxima and -1 elsewhere, so sign + 1 is a float one-hot of the
+                # maxima without bool ops (slow on CPU); tied maxima share the gradient (count = k + sum).
+                if feats is None:
+                    torch.amax(theta.view(p, k, sc), dim=1, keepdim=True, out=vals)
+                    sgn = theta.view(p, k, sc).sub_(vals).sign_()
+                    g = g * vals.sign_().clamp_(min=0) / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
+                    grad_theta = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g
+                else:
+                    theta.clamp_(min=0)
+                    fg = torch.index_select(feats, 0, neighbors[r0 : r0 + p].view(-1), out=feat_buf[: p * k])
+                    prod = torch.mul(theta, fg, out=prod_buf[: p * k]).view(p, k, sc)
+                    torch.amax(prod, dim=1, keepdim=True, out=vals)
+                    sgn = prod.sub_(vals).sign_()
+                    # A non-zero maximum comes from a neighbour with theta > 0 (ReLU derivative 1); a zero one
+                    # carries no gradient (ReLU(theta) = 0 there, up to measure-zero exact zeros of f).
+                    g = g * vals.sign_().abs_() / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
+                    w = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g: gradient w.r.t. the product
+                    grad_theta = fg.mul_(w.view(p * k, sc)) if need_kernel else None
+                    if need_feats:
+                        grad_feats.index_add_(
+                            0, neighbors[r0 : r0 + p].view(-1), w.view(p * k, sc).mul_(theta)
+                        )
+                if need_kernel:
+                    grad_kernel.addmm_(d.t(), grad_theta.view(p * k, sc))
         return None, grad_kernel, grad_feats, None, None, None
 
 
@@ -338,8 +363,8 @@ def support_max(
         support_features: optional (B, N, S*C) per-point support features (before gathering).
         order: optional (B, N) permutation in which to process the points; a spatially coherent one
             (:func:`spatial_order`) keeps the gathered feature rows of a chunk in cache. Speed only.
-        chunk_elems: values of the neighbour tensor processed at a time; default
-            :data:`CHUNK_ELEMS_PER_THREAD` times the intra-op thread count. Speed only.
+        chunk_elems: values of the neighbour tensor processed at a time (default
+            :data:`DEFAULT_CHUNK_ELEMS`). Speed only.
 
     Returns:
         (B, N, C).
@@ -367,7 +392,7 @@ def support_max(
         flat_order = _flat_index(order, n).reshape(-1)
         dirs, flat_nbr = dirs.index_select(0, flat_order), flat_nbr.index_select(0, flat_order)
     if chunk_elems is None:
-        chunk_elems = CHUNK_ELEMS_PER_THREAD * torch.get_num_threads()
+        chunk_elems = DEFAULT_CHUNK_ELEMS
     out = _SupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, chunk_elems)
     if order is not None:
         inverse = torch.empty_like(flat_order)
@@ -420,9 +445,7 @@ class GraphConv(nn.Module):
         chunk_elems: see :func:`support_max`.
     """
 
-    def __init__(
-        self, in_channels: int, out_channels: int, supports: int, chunk_elems: int | None = None
-    ):
+    def __init__(self, in_channels: int, out_channels: int, supports: int, chunk_elems: int | None = None):
         super().__init__()
         self.in_channels, self.out_channels, self.supports = in_channels, out_channels, supports
         self.chunk_elems = chunk_elems
