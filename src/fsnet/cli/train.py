@@ -39,7 +39,8 @@ def ensure_data(cfg: DictConfig) -> None:
 
     print(f"fsnet-train: {root} is missing; generating the synthetic default (preset {cfg.synth_preset})",
           file=sys.stderr)
-    synth = compose_config("synth", [f"+preset={cfg.synth_preset}", f"root={root}"])
+    synth = compose_config("synth", [f"+preset={cfg.synth_preset}", f"root={root}",
+                                     *cfg.get("synth_overrides", [])])
     synth = OmegaConf.to_container(synth, resolve=False)
     synth.pop("hydra", None)
     generate_dataset(OmegaConf.create(synth))
