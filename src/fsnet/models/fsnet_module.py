@@ -130,12 +130,12 @@ class FSNetModule(L.LightningModule):
                 for name in ROW_NAMES:
                     value = table[key][name]
                     if value == value:  # NaN (no ground truth of a class) is not logged
-                        self.log(f"{stage}/{mode}/{key}/{name}", value, rank_zero_only=True)
+                        self.log(f"{stage}/{mode}/{key}/{name}", value)  # every rank holds the gathered result
         if "exact" in results:
             # One scalar to select checkpoints by: exact IoU50 and 10deg10cm, averaged over the classes present.
             present = [results["exact"][k][n] for k in ("IoU50", "10deg10cm") for n in ROW_NAMES[:-1]
                        if results["exact"][k][n] == results["exact"][k][n]]
-            self.log(f"{stage}/score", float(np.mean(present)) if present else 0.0, rank_zero_only=True)
+            self.log(f"{stage}/score", float(np.mean(present)) if present else 0.0)
         self._frames[stage].clear()
         self.last_results[stage] = results
         return results
