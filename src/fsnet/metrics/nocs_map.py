@@ -13,9 +13,10 @@ import numpy as np
 import torch
 from torchmetrics import Metric
 
-from fsnet.constants import CATEGORIES, CATEGORY_ID, SYMMETRIC_ABOUT_Y
+from fsnet.constants import CATEGORIES
 from fsnet.geometry.iou import iou_3d
 from fsnet.geometry.pose_error import rotation_error_deg, translation_error_cm
+from fsnet.geometry.symmetry import symmetric_about_y_mask
 from fsnet.metrics.nocs_reference import (
     DEGREE_SENTINEL,
     DEGREE_THRESHOLDS,
@@ -220,8 +221,7 @@ def evaluate_flat(pred_rt, pred_scale, pred_class, pred_score, pred_count,
     pair_g = g_start[p_group[pair_p]] + offset
     sp, sg = torch.as_tensor(p_order[pair_p]), torch.as_tensor(g_order[pair_g])
     cls_of_pair = gt_class[sg]
-    symmetric_class = torch.tensor([name in SYMMETRIC_ABOUT_Y for name in CATEGORIES])
-    symmetric = symmetric_class[cls_of_pair - 1] | ((cls_of_pair == CATEGORY_ID["mug"]) & (gt_handle[sg] == 0))
+    symmetric = symmetric_about_y_mask(cls_of_pair, handle_visible=gt_handle[sg])
     cell = (torch.as_tensor(p_group[pair_p]), torch.as_tensor(p_rank[pair_p]), torch.as_tensor(g_slot[pair_g]))
 
     overlaps = torch.full((n_groups, p_max, g_max), -1.0, dtype=torch.float64)
