@@ -426,12 +426,7 @@ def complete_label(label: Mapping[str, Any],
     Returns:
         A new dict holding every key of :data:`LABEL_KEYS`.
     """
-    out: dict[str, Any] = {}
-    for key in LABEL_KEYS:
-        if key == "model_list":
-            out[key] = [str(m) for m in label["model_list"]]
-        elif key in label:
-            out[key] = np.array(label[key], dtype=_LABEL_SPEC[key][1])
+    out = _canonical_label(label)
     n = out["instance_ids"].shape[0]
     if "size" not in out:
         if extents_fn is None:
@@ -443,8 +438,7 @@ def complete_label(label: Mapping[str, Any],
     if "handle_visibility" not in out:
         out["handle_visibility"] = np.ones(n, dtype=np.int64)
     ordered = {key: out[key] for key in LABEL_KEYS}
-    for key in sorted((k for k in label if k not in ordered), key=str):
-        ordered[key] = label[key]
+    ordered.update((key, value) for key, value in out.items() if key not in ordered)
     return ordered
 
 
