@@ -1,4 +1,4 @@
-"""Batched torch geometry: rotations, symmetry, boxes, camera, 3D IoU, pose errors."""
+"""Batched torch geometry: rotations, symmetry, 3D and 2D boxes (IoU, NMS), camera, 3D IoU, pose errors."""
 
 from fsnet.geometry.boxes import (
     box_2d_from_mask,
@@ -11,6 +11,7 @@ from fsnet.geometry.boxes import (
     project_box,
     transform_points,
 )
+from fsnet.geometry.boxes2d import batched_nms, box_iou, nms
 from fsnet.geometry.camera import (
     depth_to_points,
     intrinsics_from_dict,

@@ -1,5 +1,7 @@
-"""NOCS-convention pose metrics (torchmetrics) and the plain reference transcription they are checked against."""
+"""Metrics (torchmetrics): NOCS-convention pose mAP with the plain reference transcription it is checked against,
+and COCO-style 2D box mAP for the detector."""
 
+from fsnet.metrics.detection_map import DetectionMAP
 from fsnet.metrics.nocs_map import HEADLINE_KEYS, NocsPoseMAP, format_table, headline
 
-__all__ = ["HEADLINE_KEYS", "NocsPoseMAP", "format_table", "headline"]
+__all__ = ["HEADLINE_KEYS", "DetectionMAP", "NocsPoseMAP", "format_table", "headline"]
