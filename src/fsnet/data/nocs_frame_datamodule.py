@@ -1,0 +1,190 @@
+"""LightningDataModule of whole RGB frames with 2D boxes over a NOCS-layout folder, for the YOLOv3 detector.
+
+Splits (the same semantics as :class:`fsnet.data.nocs_datamodule.NocsDataModule`):
+
+- train: the frames of ``Real/train_list.txt``, optionally a deterministic ``train_fraction`` of them
+  (:func:`fsnet.data.nocs_datamodule.train_frame_subset`); augmented (:mod:`fsnet.data.components.image_augment`).
+- val: ``val_frames`` frames of the TEST split evenly spaced along ``test_list.txt`` (for watching training,
+  not for tuning), or with ``val_split: train`` of the training list, which are then held out of training
+  (before ``train_fraction``). ``val_frames: null`` takes the whole split. Never augmented.
+- test (and predict): every test frame, never augmented.
+
+Batches: see :func:`fsnet.data.components.nocs_frames.collate_frames`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader
+
+from fsnet.data.components.image_augment import ImageAugmentConfig
+from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
+from fsnet.data.components.nocs_layout import SUBSET_DIR, NocsFrame, NocsLayout
+from fsnet.data.components.nocs_objects import seed_worker
+from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, evenly_spaced, train_frame_subset
+
+DEFAULT_AUGMENT: Mapping[str, Any] = MappingProxyType(ImageAugmentConfig().to_dict())
+"""The default training augmentation: every :class:`ImageAugmentConfig` default (read-only)."""
+
+
+def _check_int(name: str, value: Any, low: int, optional: bool = False) -> None:
+    if optional and value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name}: expected an int >= {low}{' or None' if optional else ''}, got {value!r}")
+
+
+class NocsFrameDataModule(L.LightningDataModule):
+    """Whole frames of a NOCS-layout dataset (NOCS-REAL or the synthetic data) for the 2D detector.
+
+    Args:
+        root: dataset root (holding ``Real/``).
+        image_size: (H, W) network input, multiples of 32 (a list from a config is fine).
+        batch_size: frames per training batch.
+        eval_batch_size: frames per validation / test batch (default: ``batch_size``).
+        num_workers: DataLoader worker processes.
+        persistent_workers: keep workers alive between epochs (only with ``num_workers > 0``).
+        pin_memory: pin batches (for GPU training).
+        seed: seeds the training order and is mixed into every augmented item's random stream.
+        train_fraction: fraction 0 < f <= 1 of the training images used (deterministic subset).
+        subset_seed: seed of the ``train_fraction`` permutation.
+        val_split: ``'test'`` (default) or ``'train'``: where the validation frames come from.
+        val_frames: number of evenly spaced validation frames (None: the whole split).
+        augment: :class:`ImageAugmentConfig` fields of the training augmentation (missing ones take the
+            defaults; default: all defaults); None: no training augmentation.
+
+    Raises:
+        ValueError: a bad argument (the message names it).
+        FileNotFoundError: on first use of the data (``setup``, ``layout``), when ``root/Real`` is missing.
+    """
+
+    def __init__(self, root: str | Path, image_size: Sequence[int] = (480, 640), batch_size: int = 16,
+                 eval_batch_size: int | None = None, num_workers: int = 2, persistent_workers: bool = True,
+                 pin_memory: bool = False, seed: int = 0, train_fraction: float = 1.0, subset_seed: int = 0,
+                 val_split: str = "test", val_frames: int | None = 100,
+                 augment: Mapping[str, Any] | ImageAugmentConfig | None = DEFAULT_AUGMENT) -> None:
+        super().__init__()
+        image_size = check_image_size(_plain(image_size))
+        _check_int("batch_size", batch_size, 1)
+        _check_int("eval_batch_size", eval_batch_size, 1, optional=True)
+        _check_int("num_workers", num_workers, 0)
+        _check_int("seed", seed, 0)
+        _check_int("subset_seed", subset_seed, 0)
+        if isinstance(train_fraction, bool) or not isinstance(train_fraction, (int, float)) \
+                or not 0 < train_fraction <= 1:
+            raise ValueError(f"train_fraction: expected 0 < f <= 1, got {train_fraction!r}")
+        if val_split not in VAL_SPLITS:
+            raise ValueError(f"val_split: expected one of {VAL_SPLITS}, got {val_split!r}")
+        _check_int("val_frames", val_frames, 1, optional=True)
+        augment = _plain(augment)
+        self.augment_cfg = None if augment is None else ImageAugmentConfig.from_mapping(augment)
+        # Plain values only: checkpoints must load with torch.load(weights_only=True).
+        self.save_hyperparameters({
+            "root": str(root), "image_size": list(image_size), "batch_size": batch_size,
+            "eval_batch_size": eval_batch_size, "num_workers": num_workers,
+            "persistent_workers": bool(persistent_workers), "pin_memory": bool(pin_memory), "seed": seed,
+            "train_fraction": float(train_fraction), "subset_seed": subset_seed, "val_split": val_split,
+            "val_frames": val_frames,
+            "augment": None if self.augment_cfg is None else self.augment_cfg.to_dict(),
+        }, logger=False)
+        self.root = Path(root)
+        self.image_size = image_size
+        self.batch_size = batch_size
+        self.eval_batch_size = eval_batch_size or batch_size
+        self.num_workers = num_workers
+        self.persistent_workers = bool(persistent_workers) and num_workers > 0
+        self.pin_memory = bool(pin_memory)
+        self.seed = seed
+        self.train_fraction = float(train_fraction)
+        self.subset_seed = subset_seed
+        self.val_split = val_split
+        self.val_frames = val_frames
+        self.train_set: NocsFrameDataset | None = None
+        self.val_set: NocsFrameDataset | None = None
+        self.test_set: NocsFrameDataset | None = None
+        self._layout: NocsLayout | None = None
+
+    # --------------------------------------------------------------------------------------- frames
+    @property
+    def layout(self) -> NocsLayout:
+        """The dataset folder (opened on first use).
+
+        Raises:
+            FileNotFoundError: ``root/Real`` is missing.
+        """
+        if self._layout is None:
+            if not (self.root / SUBSET_DIR).is_dir():
+                raise FileNotFoundError(
+                    f"data root {self.root}: no NOCS-layout dataset there ({self.root / SUBSET_DIR} is missing); "
+                    f"point data.root at a folder holding {SUBSET_DIR}/ (NOCS-REAL) or write the synthetic "
+                    f"data first (fsnet-synth)")
+            self._layout = NocsLayout(self.root)
+        return self._layout
+
+    def split_frames(self) -> dict[str, list[NocsFrame]]:
+        """The frames of the train, val and test sets (no labels read)."""
+        train = self.layout.split_frames("train")
+        test = self.layout.split_frames("test")
+        source = test if self.val_split == "test" else train
+        val_idx = evenly_spaced(len(source), self.val_frames)
+        val = [source[i] for i in val_idx]
+        if self.val_split == "train":
+            held = set(val_idx.tolist())
+            train = [f for i, f in enumerate(train) if i not in held]
+        train = train_frame_subset(train, self.train_fraction, self.subset_seed)
+        return {"train": train, "val": val, "test": test}
+
+    def setup(self, stage: str | None = None) -> None:
+        """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
+        frames = self.split_frames()
+
+        def dataset(split: str, name: str, augment: ImageAugmentConfig | None) -> NocsFrameDataset:
+            return NocsFrameDataset(self.layout, split, frames[name], self.image_size, augment, self.seed)
+
+        if stage in (None, "fit") and self.train_set is None:
+            self.train_set = dataset("train", "train", self.augment_cfg)
+        if stage in (None, "fit", "validate") and self.val_set is None:
+            self.val_set = dataset(self.val_split, "val", None)
+        if stage in (None, "test", "predict") and self.test_set is None:
+            self.test_set = dataset("test", "test", None)
+
+    # --------------------------------------------------------------------------------------- loaders
+    def _loader(self, dataset: NocsFrameDataset | None, train: bool, name: str) -> DataLoader:
+        if dataset is None:
+            raise RuntimeError(f"{name}: call setup() first")
+        kwargs: dict[str, Any] = {
+            "batch_size": self.batch_size if train else self.eval_batch_size,
+            "shuffle": train,
+            "num_workers": self.num_workers,
+            "persistent_workers": self.persistent_workers,
+            "pin_memory": self.pin_memory,
+            "worker_init_fn": seed_worker,
+            "collate_fn": collate_frames,
+            "drop_last": False,
+        }
+        if train:
+            # The training order (and the workers' base seed) come from this generator. A run resumed at
+            # epoch e builds its loader then: offset the seed so it does not replay epoch 0's order.
+            epoch = 0
+            if self.trainer is not None:
+                epoch = int(self.trainer.fit_loop.epoch_progress.current.processed)
+            kwargs["generator"] = torch.Generator().manual_seed(self.seed + 1_000_003 * epoch)
+        return DataLoader(dataset, **kwargs)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, True, "train_dataloader")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, False, "val_dataloader")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test_set, False, "test_dataloader")
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader(self.test_set, False, "predict_dataloader")
