@@ -14,7 +14,8 @@ from hydra.utils import instantiate
 from fsnet.cli.train import train
 from fsnet.utils.config import CONFIG_DIR, compose_config
 
-EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
+DETECTOR_EXPERIMENTS = ("detector", "detector_tiny")  # composed and run in test_detector.py
+EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml") if p.stem not in DETECTOR_EXPERIMENTS)
 # The paper's ablation table: (3DGC, DEF, OPR, DR).
 ABLATION = {"g2l": (0, 1, 0, 0), "g2l_dr": (0, 1, 0, 1), "med1": (1, 1, 0, 0), "med2": (1, 1, 1, 0),
             "med3": (1, 1, 0, 1), "med4": (1, 0, 1, 1), "med5": (1, 1, 1, 1)}

@@ -1,4 +1,4 @@
-"""``fsnet-train``: train and evaluate FS-Net (Hydra app, ``conf/train.yaml``).
+"""``fsnet-train``: train and evaluate FS-Net or its 2D detector (Hydra app, ``conf/train.yaml``).
 
 Examples::
 
@@ -7,6 +7,9 @@ Examples::
     fsnet-train data=nocs data.root=/path/to/NOCS trainer=gpu
     fsnet-train -m +experiment=med1,med2,med3,med4,med5   # the ablation sweep
     fsnet-train ckpt_path=logs/med5/runs/<time>/checkpoints/last.ckpt   # resume
+    fsnet-train +experiment=detector_tiny +schedule=detector_long_cpu  # the 2D detector (writes detections)
+    fsnet-train +experiment=med5 train=false ckpt_path=.../last.ckpt \
+        data.test_boxes=detections data.detections=.../detections_test.json   # pose on detector boxes
 """
 
 from __future__ import annotations
@@ -47,11 +50,9 @@ def ensure_data(cfg: DictConfig) -> None:
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Fit (optionally resuming) and test; returns the last validation/test headline tables."""
+    """Fit (optionally resuming) and test; returns the module's last validation/test results."""
     import lightning as L
     from hydra.utils import instantiate
-
-    from fsnet.metrics.nocs_map import format_table
 
     L.seed_everything(cfg.seed, workers=True)
     ensure_data(cfg)
@@ -63,11 +64,10 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if cfg.train:
         trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     if cfg.test:
-        best = getattr(trainer.checkpoint_callback, "best_model_path", "") if cfg.train else ""
+        # After training the best checkpoint (else the last weights); without training ckpt_path's weights.
+        best = getattr(trainer.checkpoint_callback, "best_model_path", "") if cfg.train else cfg.get("ckpt_path")
         trainer.test(model, datamodule=datamodule, ckpt_path=best or None, verbose=False)
-        for mode, table in model.last_results.get("test", {}).items():
-            print(f"\ntest split, ground-truth boxes, IoU mode {mode} (AP in percent)")
-            print(format_table(table))
+        print("\n" + model.format_results("test"))
     return model.last_results
 
 

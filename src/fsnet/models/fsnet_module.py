@@ -13,7 +13,7 @@ import torch.distributed as dist
 from torch import nn
 
 from fsnet.geometry.boxes import make_rt
-from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, headline
+from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_table, headline
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.prediction import predict_pose
 
@@ -139,6 +139,16 @@ class FSNetModule(L.LightningModule):
         self._frames[stage].clear()
         self.last_results[stage] = results
         return results
+
+    def format_results(self, stage: str) -> str:
+        """The stage's last headline tables (one per IoU mode, AP in percent), for the console."""
+        results = self.last_results.get(stage)
+        if not results:
+            return f"(no {stage} results)"
+        boxes = "ground-truth" if stage != "test" or getattr(getattr(self.trainer, "datamodule", None),
+                                                                "test_boxes", "gt") == "gt" else "detector"
+        return "\n\n".join(f"{stage} split, {boxes} boxes, IoU mode {mode} (AP in percent)\n{format_table(table)}"
+                           for mode, table in results.items())
 
     def _with_all_frames(self, frames: dict[int, dict[str, Any]], stage: str) -> dict[int, dict[str, Any]]:
         """Add the frames none of whose objects produced a sample: their ground truth still counts."""

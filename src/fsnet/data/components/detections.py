@@ -88,6 +88,48 @@ class Detection:
         return out
 
 
+def detections_from_prediction(frame: str, boxes: Any, scores: Any, labels: Any, centres: Any | None,
+                               image_hw: tuple[int, int]) -> list[Detection]:
+    """The hand-over from the 2D detector to the pose network: one frame's detector output as detections.
+
+    Args:
+        frame: the frame name (``test/scene_1/0000``).
+        boxes: (N, 4) xyxy pixels of the original image, continuous coordinates (x2, y2 = right/bottom edge).
+        scores: (N,) confidences.
+        labels: (N,) class indices 0..5 (``class_id = label + 1``).
+        centres: (N, 2) ``(x, y)`` pixels of the detector's most confident location, or None.
+        image_hw: (H, W) of the image: boxes are clipped to it, centres too.
+
+    Returns:
+        Detections with integer boxes ``[y1, x1, y2, x2]`` (y2, x2 exclusive, rounded outwards) and the centre
+        as the pixel ``(row, col)`` holding it; boxes empty after clipping are dropped.
+    """
+    boxes = np.asarray(_to_numpy(boxes), dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(_to_numpy(scores), dtype=np.float64).reshape(-1)
+    labels = np.asarray(_to_numpy(labels)).reshape(-1)
+    if not len(boxes) == len(scores) == len(labels) or (centres is not None and len(centres) != len(boxes)):
+        raise ValueError(f"{frame}: boxes, scores, labels (and centres) need one row per detection, got "
+                         f"{len(boxes)}, {len(scores)}, {len(labels)}"
+                         + ("" if centres is None else f", {len(centres)}"))
+    h, w = int(image_hw[0]), int(image_hw[1])
+    xyxy = np.clip(boxes, 0, [w, h, w, h])
+    out = []
+    for i in range(len(boxes)):
+        x1, y1, x2, y2 = xyxy[i]
+        if math.ceil(x2) <= math.floor(x1) or math.ceil(y2) <= math.floor(y1):
+            continue
+        centre = None
+        if centres is not None:
+            cx, cy = np.asarray(_to_numpy(centres[i]), dtype=np.float64).reshape(2)
+            centre = (min(max(int(math.floor(cy)), 0), h - 1), min(max(int(math.floor(cx)), 0), w - 1))
+        out.append(Detection(frame, (y1, x1, y2, x2), int(labels[i]) + 1, float(scores[i]), centre))
+    return out
+
+
+def _to_numpy(value: Any) -> Any:
+    return value.detach().cpu().numpy() if hasattr(value, "detach") else value
+
+
 def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
     if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
         raise ValueError(f"{name}: expected {n} numbers, got {value!r}")

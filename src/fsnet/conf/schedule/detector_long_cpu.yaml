@@ -1,0 +1,11 @@
+# @package _global_
+# The documented CPU schedule of YOLOv3-tiny on the demo data (half resolution, 40 epochs).
+#   fsnet-train +experiment=detector_tiny +schedule=detector_long_cpu
+defaults:
+  - detector_demo_cpu
+
+data:
+  val_frames: 50
+trainer:
+  max_epochs: 40
+  check_val_every_n_epoch: 5

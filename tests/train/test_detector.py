@@ -1,0 +1,68 @@
+"""fsnet-train for the 2D detector: both experiments run, detections hand over to the pose pipeline."""
+
+from __future__ import annotations
+
+import pytest
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from fsnet.cli.train import train
+from fsnet.data.components.detections import load_detections
+from fsnet.utils.config import compose_config
+
+
+def detector_overrides(root, out, *extra: str) -> list[str]:
+    """A seconds-long CPU run of a detector experiment on the tiny dataset (160x120 frames)."""
+    return [f"data.root={root}", f"paths.log_dir={out}", "data.image_size=[64,96]", "data.batch_size=2",
+            "data.num_workers=0", "data.persistent_workers=false", "data.val_frames=2",
+            "~callbacks.progress_bar", "~callbacks.lr_monitor", "trainer.enable_progress_bar=false",
+            "~logger.tensorboard", "hydra.job.chdir=false", *extra]
+
+
+@pytest.fixture()
+def detector_cfg(tiny_root, tmp_path):
+    def _make(*extra: str):
+        cfg = compose_config("train", detector_overrides(tiny_root, tmp_path, *extra))
+        OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
+        return cfg
+
+    yield _make
+    GlobalHydra.instance().clear()
+
+
+@pytest.mark.parametrize("experiment", ["detector", "detector_tiny"])
+def test_fast_dev_run_of_both_detector_experiments(detector_cfg, experiment, tmp_path):
+    cfg = detector_cfg(f"+experiment={experiment}", "debug=fdr")
+    assert cfg.task_name == experiment
+    results = train(cfg)
+    table = results["test"]["table"]
+    assert set(table) >= {"map", "map_50", "map_75", "per_class"} and 0.0 <= table["map_50"] <= 1.0
+    detections = load_detections(results["test"]["detections_file"])
+    # fast_dev_run tests one batch (2 frames): every detection names one of the test frames.
+    assert {d.frame for d in detections} <= {f"test/scene_{s}/{i:04d}" for s in range(1, 9) for i in range(4)}
+
+
+def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(detector_cfg, tmp_path):
+    cfg = detector_cfg("+experiment=detector_tiny", "trainer.max_epochs=2", "trainer.limit_train_batches=2",
+                       "trainer.num_sanity_val_steps=0", "model.conf_threshold=0.0001", "model.max_detections=20",
+                       "callbacks.model_checkpoint.monitor=null")
+    results = train(cfg)
+    assert "val" in results and results["val"]["table"]["map_50"] >= 0.0
+    path = results["test"]["detections_file"]
+    detections = load_detections(path)
+    assert detections and all(d.centre is not None for d in detections)
+    for d in detections:  # the centre pixel lies in the box, the box in the 160x120 frame
+        y1, x1, y2, x2 = d.box
+        assert 0 <= y1 < y2 <= 120 and 0 <= x1 < x2 <= 160 and y1 <= d.centre[0] < y2 and x1 <= d.centre[1] < x2
+    # Hand-over: the pose pipeline's test split reads them.
+    GlobalHydra.instance().clear()
+    from conftest import tiny_overrides
+
+    pose = compose_config("train", tiny_overrides(cfg.data.root, tmp_path / "pose", "+experiment=med5",
+                                                  "data.test_boxes=detections", f"data.detections={path}"))
+    datamodule = instantiate(pose.data, _convert_="all")
+    datamodule.setup("test")
+    assert len(datamodule.test_set) == len(detections)
+    batch = next(iter(datamodule.test_dataloader()))
+    assert batch["points"].shape[0] + int(batch.get("dropped", 0)) > 0
