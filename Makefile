@@ -25,18 +25,26 @@ test-full: install
 lint: install
 	$(VENV)/bin/ruff check src tests experiments
 
-# Generates the demo data (if missing), trains the demo CPU schedule of FS-Net (Med5), prints the test table.
+# Generates the demo data (if missing); trains the tiny detector briefly (its test writes detections) and the
+# demo CPU schedule of FS-Net (Med5, tested on ground-truth boxes); then tests FS-Net on the detector's boxes.
 DEMO_DATA ?= data/synthetic
+DEMO_LOGS ?= logs/demo
 demo: install
 	test -f $(DEMO_DATA)/dataset_card.json || $(VENV)/bin/fsnet-synth +preset=demo root=$(DEMO_DATA)
 	$(VENV)/bin/fsnet-data check $(DEMO_DATA) --no-progress | tail -n 4
-	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA)
+	$(VENV)/bin/fsnet-train +experiment=detector_tiny +schedule=detector_demo_cpu data.root=$(DEMO_DATA) \
+		hydra.run.dir=$(DEMO_LOGS)/detector_tiny
+	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA) hydra.run.dir=$(DEMO_LOGS)/med5
+	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA) train=false \
+		ckpt_path=$(DEMO_LOGS)/med5/checkpoints/last.ckpt data.test_boxes=detections \
+		data.detections=$(DEMO_LOGS)/detector_tiny/detections_test.json hydra.run.dir=$(DEMO_LOGS)/med5_on_detections
 
 bench: install
 	$(PY) experiments/bench_metrics.py
 	$(PY) experiments/bench_synth.py
 	$(PY) experiments/bench_data.py
 	$(PY) experiments/bench_shape_net.py --quick
+	$(PY) experiments/bench_detector.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

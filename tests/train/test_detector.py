@@ -46,6 +46,7 @@ def test_fast_dev_run_of_both_detector_experiments(detector_cfg, experiment, tmp
 def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(detector_cfg, tmp_path):
     cfg = detector_cfg("+experiment=detector_tiny", "trainer.max_epochs=2", "trainer.limit_train_batches=2",
                        "trainer.num_sanity_val_steps=0", "model.conf_threshold=0.0001", "model.max_detections=20",
+                       "model.detections_min_score=0.0",
                        "callbacks.model_checkpoint.monitor=null")
     results = train(cfg)
     assert "val" in results and results["val"]["table"]["map_50"] >= 0.0

@@ -51,12 +51,15 @@ class DetectorModule(L.LightningModule):
         vis_images: validation images kept for the TensorBoard callback.
         detections_file: where the test writes its detections JSON (None: ``detections_test.json`` in the
             trainer's ``default_root_dir``).
+        detections_min_score: detections below this score stay out of that file (the mAP sees them all;
+            the pose network would otherwise run on every low-score box).
     """
 
     def __init__(self, net: nn.Module, loss: YoloLoss, optimizer: Callable, scheduler: Callable | None = None,
                  darknet_weights: str | None = None, anchors_from_data: bool = False, init_biases: bool = True,
                  conf_threshold: float = 0.001, iou_threshold: float = 0.6, max_detections: int = 100,
-                 pre_nms_topk: int = 3000, vis_images: int = 4, detections_file: str | None = None) -> None:
+                 pre_nms_topk: int = 3000, vis_images: int = 4, detections_file: str | None = None,
+                 detections_min_score: float = 0.1) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
@@ -136,8 +139,9 @@ class DetectorModule(L.LightningModule):
         self.metrics[stage].update([{k: p[k] for k in ("boxes", "scores", "labels")} for p in preds], targets)
         if stage == "test":
             for name, p, (h, w) in zip(batch["frame"], preds, batch["orig_size"].tolist(), strict=True):
-                self._detections.extend(detections_from_prediction(name, p["boxes"], p["scores"], p["labels"],
-                                                                   p["centres"], (h, w)))
+                keep = p["scores"] >= self.hparams.detections_min_score
+                self._detections.extend(detections_from_prediction(
+                    name, p["boxes"][keep], p["scores"][keep], p["labels"][keep], p["centres"][keep], (h, w)))
         if stage == "val" and batch_idx == 0:
             k = self.hparams.vis_images
             targets_in = batch["targets"].detach().cpu()
