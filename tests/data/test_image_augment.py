@@ -30,8 +30,8 @@ def test_config_from_mapping_defaults_conversion_and_errors():
     assert ImageAugmentConfig.from_mapping(None) == ImageAugmentConfig()
     assert ImageAugmentConfig.from_mapping(cfg) is cfg
     assert cfg.to_dict()["scale"] == [0.5, 1.5]
-    with pytest.raises(ValueError, match=r"unknown key\(s\) \['flipud', 'mosaic'\]"):
-        ImageAugmentConfig.from_mapping({"mosaic": 1.0, "flipud": 0.5, "flip": 0.5})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['flipud'\]"):
+        ImageAugmentConfig.from_mapping({"flipud": 0.5, "flip": 0.5})
     with pytest.raises(ValueError, match=r"flip: expected a number in \[0, 1\]"):
         ImageAugmentConfig(flip=1.5)
     with pytest.raises(ValueError, match="scale: expected"):

@@ -77,11 +77,11 @@ def test_same_torch_seed_gives_the_same_augmented_item(tiny_nocs):
     others = []
     for seed in range(8, 12):
         torch.manual_seed(seed)
-        others.append(ds[1]["affine"])
-    assert any(not torch.equal(a["affine"], o) for o in others)
+        others.append(ds[1]["image"])
+    assert any(not torch.equal(a["image"], o) for o in others)
     torch.manual_seed(7)
     c = NocsFrameDataset(root, "train", image_size=SIZE, augment={}, seed=1)[1]
-    assert not torch.equal(a["affine"], c["affine"])  # the dataset seed is mixed in
+    assert not torch.equal(a["image"], c["image"])  # the dataset seed is mixed in
     assert torch.equal(a["gt_boxes"], ds[1]["gt_boxes"])  # ground truth never augmented
 
 
@@ -100,8 +100,10 @@ def test_augmented_items_keep_boxes_inside_and_geometry_off_is_the_letterbox(tin
         assert set(item["labels"].tolist()) <= {0, 5}
 
 
-def test_augmented_boxes_follow_the_drawn_objects(tmp_path):
-    """A frame whose colour image is white exactly inside its boxes: the boxes follow the warped pixels."""
+@pytest.mark.parametrize("mosaic", [0.0, 1.0])
+def test_augmented_boxes_follow_the_drawn_objects(tmp_path, mosaic):
+    """A frame whose colour image is white exactly inside its boxes: the boxes follow the warped pixels
+    (one warped frame, or a 2x2 mosaic of four copies)."""
     h, w = 96, 128
     boxes = np.array([[10, 12, 40, 50], [50, 70, 90, 121]])  # [y1, x1, y2, x2]
     color = np.zeros((h, w, 3), dtype=np.uint8)
@@ -117,12 +119,13 @@ def test_augmented_boxes_follow_the_drawn_objects(tmp_path):
                 [(1, 1, "a"), (2, 6, "b")], label)
     write_split_list(root, "train", ["train/scene_1/0000"])
     cfg = {"hsv_h": 0.0, "hsv_s": 0.0, "hsv_v": 0.0, "flip": 0.5, "scale": [0.7, 1.3], "translate": 0.05,
-           "min_area_frac": 0.99}
+           "min_area_frac": 0.99, "mosaic": mosaic}
     ds = NocsFrameDataset(NocsLayout(root), "train", image_size=(64, 96), augment=cfg)
     torch.manual_seed(0)
-    checked = 0
+    checked, most = 0, 0
     for _ in range(8):
         item = ds[0]
+        most = max(most, len(item["boxes"]))
         image = item["image"][0].numpy()
         for box, cls in zip(item["boxes"].numpy(), item["labels"].tolist(), strict=True):
             x1, y1, x2, y2 = box
@@ -133,6 +136,7 @@ def test_augmented_boxes_follow_the_drawn_objects(tmp_path):
             assert (ring < 0.5).all(), (box, cls)  # dark (or border) just outside
             checked += 1
     assert checked >= 8
+    assert (most > 2) == bool(mosaic)  # a mosaic of four copies holds more boxes than the frame has
 
 
 def test_collate_layout(tiny_nocs):
@@ -158,8 +162,8 @@ def test_bad_dataset_arguments(tiny_nocs):
     for bad in ((480, 630), (0, 64), (64,), (64.0, 96.0)):
         with pytest.raises(ValueError, match="image_size: expected"):
             NocsFrameDataset(root, "test", image_size=bad)
-    with pytest.raises(ValueError, match=r"unknown key\(s\) \['mosaic'\]"):
-        NocsFrameDataset(root, "test", image_size=SIZE, augment={"mosaic": 1.0})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['cutout'\]"):
+        NocsFrameDataset(root, "test", image_size=SIZE, augment={"cutout": 1.0})
 
 
 # ----------------------------------------------------------------------------------------- datamodule

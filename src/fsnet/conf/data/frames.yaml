@@ -26,3 +26,4 @@ augment:                       # training only; null: no augmentation. Each one 
   translate: 0.1               # shift up to this fraction of the input width / height
   min_area_frac: 0.25          # keep a box only if this fraction of its area stays inside the input
   min_box_px: 2.0              # ... and both its sides are at least this long (input pixels)
+  mosaic: 0.5                  # probability of a 2x2 mosaic of four frames (YOLOv4/v5) instead of one

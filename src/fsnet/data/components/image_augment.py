@@ -5,7 +5,9 @@ convention): the letterbox of the original frame into the input size, then a hor
 input centre (probability ``flip``), a zoom by ``z ~ U(scale)`` about the input centre and a translation by
 ``U(-translate, translate)`` times the input width / height. The image is resampled once and the boxes go
 through the same map; boxes then are clipped to the input and dropped when less than ``min_area_frac`` of
-their (mapped) area stays inside or a side gets shorter than ``min_box_px``. Colour: YOLOv5's HSV jitter
+their (mapped) area stays inside or a side gets shorter than ``min_box_px``. With probability ``mosaic`` an
+item is instead a 2x2 mosaic of four frames (:func:`mosaic_affines`), at the letterbox scale (zoomed by
+``scale``), their corners meeting at a random point of the input. Colour: YOLOv5's HSV jitter
 through lookup tables (hue shifted by ``U(-hsv_h, hsv_h)`` of the hue circle, saturation and value
 multiplied by ``U(1 - g, 1 + g)``).
 """
@@ -35,6 +37,7 @@ class ImageAugmentConfig:
         translate: largest shift, fraction of the input width / height, in [0, 1).
         min_area_frac: a box is kept when at least this fraction of its area stays inside, in [0, 1].
         min_box_px: a kept box's sides are at least this long (input pixels), >= 0.
+        mosaic: probability of a 2x2 mosaic of four frames instead of one frame, in [0, 1].
     """
 
     hsv_h: float = 0.015
@@ -45,10 +48,11 @@ class ImageAugmentConfig:
     translate: float = 0.1
     min_area_frac: float = 0.25
     min_box_px: float = 2.0
+    mosaic: float = 0.5
 
     def __post_init__(self) -> None:
         limits = {"hsv_h": (0.0, 0.5), "hsv_s": (0.0, 1.0), "hsv_v": (0.0, 1.0), "flip": (0.0, 1.0),
-                  "min_area_frac": (0.0, 1.0)}
+                  "min_area_frac": (0.0, 1.0), "mosaic": (0.0, 1.0)}
         for name, (lo, hi) in limits.items():
             value = _number(getattr(self, name), name)
             if not lo <= value <= hi:
@@ -92,7 +96,7 @@ class ImageAugmentConfig:
     @classmethod
     def off(cls) -> ImageAugmentConfig:
         """Every augmentation at its neutral value (the boxes are still clipped and filtered)."""
-        return cls(hsv_h=0.0, hsv_s=0.0, hsv_v=0.0, flip=0.0, scale=(1.0, 1.0), translate=0.0)
+        return cls(hsv_h=0.0, hsv_s=0.0, hsv_v=0.0, flip=0.0, scale=(1.0, 1.0), translate=0.0, mosaic=0.0)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (lists for tuples), e.g. for hyper-parameters."""
@@ -132,6 +136,38 @@ def random_affine(orig_hw: Sequence[int], target_hw: Sequence[int], cfg: ImageAu
     dx, dy = rng.uniform(-cfg.translate, cfg.translate, size=2) * (tw, th)
     zoom = np.array([[z, 0.0, cx - z * cx + dx], [0.0, z, cy - z * cy + dy], [0.0, 0.0, 1.0]])
     return (zoom @ m)[:2]
+
+
+def mosaic_affines(orig_hws: Sequence[Sequence[int]], target_hw: Sequence[int], cfg: ImageAugmentConfig,
+                   rng: np.random.Generator) -> list[np.ndarray]:
+    """Original -> input maps of the four frames of a 2x2 mosaic (top-left, top-right, bottom-left,
+    bottom-right).
+
+    Each frame is scaled as the letterbox would (times one zoom ``z ~ U(scale)`` shared by the four), flipped
+    with probability ``flip``, and placed so that its inner corner lies on the junction, a random point in
+    the middle half of the input; the frames do not overlap. Draws: junction (2), zoom, four flips.
+
+    Returns:
+        four (2, 3) float64 affines in continuous pixel coordinates.
+    """
+    if len(orig_hws) != 4:
+        raise ValueError(f"mosaic: expected 4 frame sizes, got {len(orig_hws)}")
+    th, tw = _check_hw(target_hw, "target_hw")
+    jx, jy = rng.uniform(0.25, 0.75, size=2) * (tw, th)
+    z = float(rng.uniform(*cfg.scale))
+    affines = []
+    for q, hw in enumerate(orig_hws):
+        h, w = _check_hw(hw, "orig_hw")
+        s = z * min(th / h, tw / w)
+        sw, sh = s * w, s * h
+        flip = rng.random() < cfg.flip
+        x0 = jx - sw if q in (0, 2) else jx  # left frames end at the junction, right ones start there
+        y0 = jy - sh if q in (0, 1) else jy
+        if flip:
+            affines.append(np.array([[-s, 0.0, x0 + sw], [0.0, s, y0]]))
+        else:
+            affines.append(np.array([[s, 0.0, x0], [0.0, s, y0]]))
+    return affines
 
 
 def hsv_jitter(image: np.ndarray, cfg: ImageAugmentConfig, rng: np.random.Generator) -> np.ndarray:

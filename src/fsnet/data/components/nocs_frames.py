@@ -24,8 +24,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from fsnet.data.components.image_augment import ImageAugmentConfig, box_areas, clip_boxes, hsv_jitter, random_affine
-from fsnet.data.components.letterbox import letterbox_affine, transform_boxes, warp_image
+from fsnet.data.components.image_augment import (
+    ImageAugmentConfig,
+    box_areas,
+    clip_boxes,
+    hsv_jitter,
+    mosaic_affines,
+    random_affine,
+)
+from fsnet.data.components.letterbox import FILL_VALUE, letterbox_affine, transform_boxes, warp_image
 from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout
 
 STRIDE: int = 32
@@ -153,10 +160,15 @@ class NocsFrameDataset(Dataset):
         else:
             draw = int(torch.randint(2**31, ()).item())
             rng = np.random.default_rng((self.seed, draw))
-            affine = random_affine(orig_hw, self.image_size, self.augment, rng)
-            image = hsv_jitter(warp_image(color, affine, self.image_size), self.augment, rng)
-            mapped = transform_boxes(gt_boxes, affine)
-            boxes, labels = clip_boxes(mapped, gt_labels, self.image_size, self.augment, box_areas(mapped))
+            if rng.random() < self.augment.mosaic:
+                image, mapped, mapped_labels = self._mosaic(index, color, rng)
+                affine = letterbox_affine(orig_hw, self.image_size)  # not a map of the mosaic; kept for shape
+            else:
+                affine = random_affine(orig_hw, self.image_size, self.augment, rng)
+                image = warp_image(color, affine, self.image_size)
+                mapped, mapped_labels = transform_boxes(gt_boxes, affine), gt_labels
+            image = hsv_jitter(image, self.augment, rng)
+            boxes, labels = clip_boxes(mapped, mapped_labels, self.image_size, self.augment, box_areas(mapped))
         return {
             "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0),
             "boxes": torch.from_numpy(np.ascontiguousarray(boxes, dtype=np.float32).reshape(-1, 4)),
@@ -168,6 +180,23 @@ class NocsFrameDataset(Dataset):
             "gt_boxes": torch.from_numpy(gt_boxes.copy()),
             "gt_labels": torch.from_numpy(gt_labels.copy()),
         }
+
+    def _mosaic(self, index: int, color: np.ndarray, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A 2x2 mosaic of frame ``index`` and three random frames: image, mapped boxes, labels."""
+        others = rng.integers(0, len(self), size=3).tolist()
+        colors = [color] + [self.frames[i].load_color() for i in others]
+        affines = mosaic_affines([c.shape[:2] for c in colors], self.image_size, self.augment, rng)
+        th, tw = self.image_size
+        image = np.full((th, tw, 3), FILL_VALUE, dtype=np.uint8)
+        boxes, labels = [], []
+        for frame_index, c, affine in zip([index, *others], colors, affines, strict=True):
+            warped = warp_image(c, affine, self.image_size)
+            inside = warp_image(np.full(c.shape[:2], 255, np.uint8), affine, self.image_size, fill=0) > 127
+            image[inside] = warped[inside]
+            boxes.append(transform_boxes(self.frame_boxes[frame_index], affine))
+            labels.append(self.frame_labels[frame_index])
+        return image, np.concatenate(boxes).reshape(-1, 4), np.concatenate(labels)
 
     def original_sizes(self) -> list[tuple[int, int]]:
         """(H, W) of every frame's colour image (read from the PNG headers once, then cached)."""
