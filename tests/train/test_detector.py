@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import pytest
+import torch
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from fsnet.cli.train import train
-from fsnet.data.components.detections import load_detections
+from fsnet.data.components.detections import load_detections, parse_detections
 from fsnet.utils.config import compose_config
 
 
@@ -56,6 +57,16 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
     for d in detections:  # the centre pixel lies in the box, the box in the 160x120 frame
         y1, x1, y2, x2 = d.box
         assert 0 <= y1 < y2 <= 120 and 0 <= x1 < x2 <= 160 and y1 <= d.centre[0] < y2 and x1 <= d.centre[1] < x2
+    # trainer.predict gives the same detections as the test wrote.
+    import lightning as L
+
+    GlobalHydra.instance().clear()
+    model = instantiate(cfg.model, _convert_="all")
+    model.load_state_dict(torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"])
+    datamodule = instantiate(cfg.data, _convert_="all")
+    predicted = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False).predict(model, datamodule)
+    key = lambda d: (d.frame, -d.score, d.box)  # noqa: E731
+    assert sorted(parse_detections([d for batch in predicted for d in batch]), key=key) == sorted(detections, key=key)
     # Hand-over: the pose pipeline's test split reads them.
     GlobalHydra.instance().clear()
     from conftest import tiny_overrides
@@ -67,3 +78,16 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
     assert len(datamodule.test_set) == len(detections)
     batch = next(iter(datamodule.test_dataloader()))
     assert batch["points"].shape[0] + int(batch.get("dropped", 0)) > 0
+
+
+@pytest.mark.slow
+def test_two_process_ddp_gathers_every_test_frames_detections(detector_cfg, tmp_path):
+    out = tmp_path / "dets.json"
+    cfg = detector_cfg("+experiment=detector_tiny", "+trainer.strategy=ddp_spawn", "trainer.devices=2",
+                       "trainer.max_epochs=1", "trainer.limit_train_batches=1", "trainer.num_sanity_val_steps=0",
+                       "data.eval_batch_size=1", "model.conf_threshold=0.0", "model.detections_min_score=0.0",
+                       "model.max_detections=3", f"model.detections_file={out}",
+                       "callbacks.model_checkpoint.monitor=null")
+    train(cfg)
+    frames = {d.frame for d in load_detections(out)}
+    assert len(frames) == 4  # the tiny test split: each rank saw half of it, rank 0 wrote all
