@@ -44,7 +44,7 @@ def test_fast_dev_run_of_both_detector_experiments(detector_cfg, experiment, tmp
     assert {d.frame for d in detections} <= {f"test/scene_{s}/{i:04d}" for s in range(1, 9) for i in range(4)}
 
 
-def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(detector_cfg, tmp_path):
+def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(detector_cfg, tmp_path, capsys):
     cfg = detector_cfg("+experiment=detector_tiny", "trainer.max_epochs=2", "trainer.limit_train_batches=2",
                        "trainer.num_sanity_val_steps=0", "model.conf_threshold=0.0001", "model.max_detections=20",
                        "model.detections_min_score=0.0",
@@ -71,13 +71,26 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
     GlobalHydra.instance().clear()
     from conftest import tiny_overrides
 
-    pose = compose_config("train", tiny_overrides(cfg.data.root, tmp_path / "pose", "+experiment=med5",
-                                                  "data.test_boxes=detections", f"data.detections={path}"))
-    datamodule = instantiate(pose.data, _convert_="all")
+    def pose_cfg(*extra: str):
+        GlobalHydra.instance().clear()
+        c = compose_config("train", tiny_overrides(cfg.data.root, tmp_path / "pose", "+experiment=med5", *extra))
+        OmegaConf.update(c, "paths.output_dir", str(tmp_path / "pose_run"), force_add=True)
+        return c
+
+    on_detections = pose_cfg("data.test_boxes=detections", f"data.detections={path}")
+    datamodule = instantiate(on_detections.data, _convert_="all")
     datamodule.setup("test")
     assert len(datamodule.test_set) == len(detections)
-    batch = next(iter(datamodule.test_dataloader()))
-    assert batch["points"].shape[0] + int(batch.get("dropped", 0)) > 0
+    # As `make demo` does: a (very short) pose training, then its checkpoint tested on the detector's boxes.
+    train(pose_cfg("trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.num_sanity_val_steps=0",
+                   "test=false"))
+    checkpoint = tmp_path / "pose_run" / "checkpoints" / "last.ckpt"
+    model_results = train(pose_cfg("train=false", f"ckpt_path={checkpoint}", "data.test_boxes=detections",
+                                   f"data.detections={path}"))
+    assert "IoU50" in model_results["test"]["exact"]
+    assert "test split, detector boxes" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError):  # train=false really tests ckpt_path's weights
+        train(pose_cfg("train=false", f"ckpt_path={tmp_path / 'missing.ckpt'}"))
 
 
 @pytest.mark.slow
