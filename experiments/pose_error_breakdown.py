@@ -8,7 +8,7 @@ fractions of green / red errors under 10 degrees. The red axis is meaningless fo
 Usage::
 
     python experiments/pose_error_breakdown.py CKPT [hydra overrides of the run, e.g. +experiment=med5
-        +schedule=long_cpu] [--max-batches N]
+        +schedule=long_cpu] [--max-batches N] [--stage val data.val_split=train]
 """
 
 from __future__ import annotations
@@ -35,16 +35,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("checkpoint")
     parser.add_argument("overrides", nargs="*", help="the run's Hydra overrides (model size, points, data root)")
     parser.add_argument("--max-batches", type=int, default=None)
+    parser.add_argument("--stage", choices=("test", "val"), default="test",
+                        help="val with data.val_split=train: frames of the training list (fitting vs generalising)")
     args = parser.parse_args(argv)
     cfg = compose_config("train", [*args.overrides, "data.num_workers=0", "data.persistent_workers=false"])
     model = instantiate(cfg.model, _convert_="all")
     model.load_state_dict(torch.load(args.checkpoint, map_location="cpu", weights_only=True)["state_dict"])
     model.eval()
     datamodule = instantiate(cfg.data, _convert_="all")
-    datamodule.setup("test")
+    datamodule.setup("test" if args.stage == "test" else "fit")
     rows = []
     with torch.no_grad():
-        for i, batch in enumerate(datamodule.test_dataloader()):
+        loader = datamodule.test_dataloader() if args.stage == "test" else datamodule.val_dataloader()
+        for i, batch in enumerate(loader):
             if args.max_batches is not None and i >= args.max_batches:
                 break
             if len(batch["category"]) == 0:

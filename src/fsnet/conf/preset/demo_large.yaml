@@ -1,0 +1,10 @@
+# @package _global_
+# The demo dataset's test split (byte for byte: scenes, instances and frames are functions of the seed and
+# their own indices) with a 5x larger training split over 16 instead of 4 instances per category, for the
+# detector's CPU schedule: fsnet-synth +preset=demo_large root=data/synthetic_large  (2100 frames, ~650 MB)
+defaults:
+  - demo
+
+train_frames: 2000
+models:
+  train_per_category: 16
