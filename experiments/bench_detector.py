@@ -2,9 +2,11 @@
 
 For each variant (built from ``conf/model/detector/``, 6 classes) the run measures, at the given thread count:
 the network's FLOPs at the input size (``torch.utils.flop_counter``: convolutions and matmuls), the time of
-a forward pass at batch 1 (median over repeats), the post-processing (decoding, threshold 0.25, NMS, centre
-pixels), and the machine's fp32 matrix-multiply rate in the same run; it prints the achieved fraction of
-that rate, i.e. the ratio of the FLOP-implied time to the measured one. The headline is printed last.
+a forward pass at batch 1 (median over repeats) of the training-time network (the baseline) and of its
+deployment form (:meth:`~fsnet.models.components.yolo.YOLOv3.fused_for_inference`: BatchNorm folded,
+channels-last), the post-processing (decoding, threshold 0.25, NMS, centre pixels), and the machine's fp32
+matrix-multiply rate in the same run; it prints the achieved fraction of that rate, i.e. the ratio of the
+FLOP-implied time to the measured one. The headline (deployment form) is printed last.
 
 Usage::
 
@@ -73,21 +75,23 @@ def main(argv: list[str] | None = None) -> None:
     for variant in args.variants:
         net = build(variant, (h, w))
         image = torch.rand(1, 3, h, w)
+        fused = net.fused_for_inference()
         with torch.no_grad():
             counter = FlopCounterMode(display=False)
             with counter:
                 net(image)
             gflop = counter.get_total_flops() / 1e9
-            forward = _time(lambda net=net, image=image: net(image), args.repeats)
-            outputs = net(image)
+            plain = _time(lambda net=net, image=image: net(image), args.repeats)
+            forward = _time(lambda fused=fused, image=image: fused(image), args.repeats)
+            outputs = fused(image)
             post = _time(lambda net=net, outputs=outputs: postprocess(outputs, net.anchors, net.strides, 0.25),
                          args.repeats)
         implied = gflop / rate
         params = sum(p.numel() for p in net.parameters()) / 1e6
         rows.append((variant, params, gflop, forward, post, implied))
-        print(f"{variant:12s} {params:6.2f} M params  {gflop:7.2f} GFLOP  forward {forward * 1e3:8.1f} ms  "
-              f"post-processing {post * 1e3:6.1f} ms  FLOP-implied {implied * 1e3:8.1f} ms  "
-              f"achieved {implied / forward:5.1%} of the matmul rate")
+        print(f"{variant:12s} {params:6.2f} M params  {gflop:7.2f} GFLOP  forward {plain * 1e3:7.1f} ms plain, "
+              f"{forward * 1e3:7.1f} ms fused ({plain / forward:.2f}x)  post-processing {post * 1e3:5.1f} ms  "
+              f"FLOP-implied {implied * 1e3:7.1f} ms  achieved {implied / forward:5.1%} of the matmul rate")
     print("headline:", "; ".join(f"{v} {(f + p) * 1e3:.0f} ms/frame ({g:.1f} GFLOP, {i / f:.0%} of the "
                                  f"{rate:.0f} GFLOP/s matmul rate)" for v, _, g, f, p, i in rows))
 

@@ -53,6 +53,25 @@ def test_forward_shapes_and_input_checks():
         YOLOv3(3, 8, [[16, 0, "maxpool"], [16, 0, "maxpool"]], [0, 1], [{"head": [[3, 8]]}, {"head": [[3, 8]]}])
 
 
+def test_fused_network_gives_the_same_outputs():
+    torch.manual_seed(0)
+    net = small_net()
+    with torch.no_grad():  # non-trivial BatchNorm statistics
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+    x = torch.rand(2, 3, 64, 96)
+    fused = net.fused_for_inference()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    with torch.no_grad():
+        for a, b in zip(net.eval()(x), fused(x), strict=True):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # the original is untouched
+
+
 def test_stride1_maxpool_keeps_size_and_looks_right_and_down():
     from fsnet.models.components.yolo import MaxPoolStride1
 

@@ -17,6 +17,7 @@ Head ``{convs: [[k, width], ...], head: [[k, width], ...], lateral: width | null
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -111,6 +112,7 @@ class YOLOv3(nn.Module):
                              f"({len(heads)} heads)")
         self.num_classes, self.anchors_per_scale = int(num_classes), int(anchors_per_scale)
         self.taps = taps
+        self.channels_last = False  # set by fused_for_inference
         self.stem = ConvBNLeaky(3, int(stem), 3)
         c, stride = int(stem), 1
         self.stages = nn.ModuleList()
@@ -196,12 +198,32 @@ class YOLOv3(nn.Module):
             add(lateral_j)
         return convs
 
+    def fused_for_inference(self) -> YOLOv3:
+        """A copy for deployment: every BatchNorm folded into its convolution (eval-mode statistics), the
+        weights in channels-last memory order (faster convolutions and pooling on CPU). Same outputs as
+        ``self.eval()`` up to float rounding; not for training."""
+        fused = copy.deepcopy(self).eval()
+        with torch.no_grad():
+            for module in fused.modules():
+                if isinstance(module, ConvBNLeaky) and isinstance(module[1], nn.BatchNorm2d):
+                    conv, bn = module[0], module[1]
+                    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                    merged = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                                       conv.padding, bias=True)
+                    merged.weight.copy_(conv.weight * scale[:, None, None, None])
+                    merged.bias.copy_(bn.bias - bn.running_mean * scale)
+                    module[0], module[1] = merged, nn.Identity()
+        fused.channels_last = True
+        return fused.to(memory_format=torch.channels_last)
+
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"images: expected (B, 3, H, W), got {tuple(images.shape)}")
         step = max(self.strides)
         if images.shape[2] % step or images.shape[3] % step:
             raise ValueError(f"images: H and W must be multiples of {step}, got {tuple(images.shape[2:])}")
+        if self.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
         x = self.stem(images)
         taps = []
         for i, stage in enumerate(self.stages):
