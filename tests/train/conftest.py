@@ -36,14 +36,34 @@ def tiny_overrides(root: Path, out: Path, *extra: str) -> list[str]:
             "callbacks.model_checkpoint.monitor=null", "hydra.job.chdir=false", *extra]
 
 
-@pytest.fixture()
-def make_cfg(tiny_root, tmp_path):
-    """Compose ``conf/train.yaml`` for a tiny run; clears Hydra's global state afterwards."""
+def detector_overrides(root: Path, out: Path, *extra: str) -> list[str]:
+    """Overrides for a seconds-long CPU run of a detector experiment on the tiny dataset (160x120 frames)."""
+    return [f"data.root={root}", f"paths.log_dir={out}", "data.image_size=[64,96]", "data.batch_size=2",
+            "data.num_workers=0", "data.persistent_workers=false", "data.val_frames=2",
+            "~callbacks.progress_bar", "~callbacks.lr_monitor", "trainer.enable_progress_bar=false",
+            "~logger.tensorboard", "hydra.job.chdir=false", *extra]
+
+
+def _composer(overrides, root: Path, tmp_path: Path):
+    """Compose ``conf/train.yaml`` with ``overrides(root, tmp_path, *extra)``, outputs in ``tmp_path/run``."""
     def _make(*extra: str):
-        cfg = compose_config("train", tiny_overrides(tiny_root, tmp_path, *extra))
+        cfg = compose_config("train", overrides(root, tmp_path, *extra))
         # paths.output_dir points at hydra:runtime.output_dir, which only exists inside a Hydra app.
         OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
         return cfg
 
-    yield _make
+    return _make
+
+
+@pytest.fixture()
+def make_cfg(tiny_root, tmp_path):
+    """Compose ``conf/train.yaml`` for a tiny pose run; clears Hydra's global state afterwards."""
+    yield _composer(tiny_overrides, tiny_root, tmp_path)
+    GlobalHydra.instance().clear()
+
+
+@pytest.fixture()
+def detector_cfg(tiny_root, tmp_path):
+    """Compose ``conf/train.yaml`` for a tiny detector run; clears Hydra's global state afterwards."""
+    yield _composer(detector_overrides, tiny_root, tmp_path)
     GlobalHydra.instance().clear()

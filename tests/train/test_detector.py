@@ -13,25 +13,6 @@ from fsnet.data.components.detections import load_detections, parse_detections
 from fsnet.utils.config import compose_config
 
 
-def detector_overrides(root, out, *extra: str) -> list[str]:
-    """A seconds-long CPU run of a detector experiment on the tiny dataset (160x120 frames)."""
-    return [f"data.root={root}", f"paths.log_dir={out}", "data.image_size=[64,96]", "data.batch_size=2",
-            "data.num_workers=0", "data.persistent_workers=false", "data.val_frames=2",
-            "~callbacks.progress_bar", "~callbacks.lr_monitor", "trainer.enable_progress_bar=false",
-            "~logger.tensorboard", "hydra.job.chdir=false", *extra]
-
-
-@pytest.fixture()
-def detector_cfg(tiny_root, tmp_path):
-    def _make(*extra: str):
-        cfg = compose_config("train", detector_overrides(tiny_root, tmp_path, *extra))
-        OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
-        return cfg
-
-    yield _make
-    GlobalHydra.instance().clear()
-
-
 @pytest.mark.parametrize("experiment", ["detector", "detector_tiny"])
 def test_fast_dev_run_of_both_detector_experiments(detector_cfg, experiment, tmp_path):
     cfg = detector_cfg(f"+experiment={experiment}", "debug=fdr")

@@ -87,6 +87,23 @@ def evenly_spaced(n: int, k: int | None) -> np.ndarray:
     return np.unique(np.floor(np.arange(k) * (n / k)).astype(np.int64))
 
 
+def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None, train_fraction: float,
+                      subset_seed: int) -> dict[str, list[NocsFrame]]:
+    """The train, val and test frames of a dataset, by the rules of this module's docstring (shared by the
+    per-object and the frame DataModules): val is ``val_frames`` evenly spaced frames of the test list, or of
+    the training list (then held out of training); ``train_fraction`` applies after that."""
+    train = layout.split_frames("train")
+    test = layout.split_frames("test")
+    source = test if val_split == "test" else train
+    val_idx = evenly_spaced(len(source), val_frames)
+    val = [source[i] for i in val_idx]
+    if val_split == "train":
+        held = set(val_idx.tolist())
+        train = [f for i, f in enumerate(train) if i not in held]
+    train = train_frame_subset(train, train_fraction, subset_seed)
+    return {"train": train, "val": val, "test": test}
+
+
 def _plain(value: Any) -> Any:
     """OmegaConf containers -> plain dicts/lists (Hydra passes DictConfig for nested mappings)."""
     try:
@@ -192,16 +209,8 @@ class NocsDataModule(L.LightningDataModule):
 
     def split_frames(self) -> dict[str, list[NocsFrame]]:
         """The frames of the train, val and test sets (no labels read)."""
-        train = self.layout.split_frames("train")
-        test = self.layout.split_frames("test")
-        source = test if self.val_split == "test" else train
-        val_idx = evenly_spaced(len(source), self.val_frames)
-        val = [source[i] for i in val_idx]
-        if self.val_split == "train":
-            held = set(val_idx.tolist())
-            train = [f for i, f in enumerate(train) if i not in held]
-        train = train_frame_subset(train, self.train_fraction, self.subset_seed)
-        return {"train": train, "val": val, "test": test}
+        return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
+                                 self.subset_seed)
 
     def _dataset(self, split: str, frames: list[NocsFrame], cfg: PointConfig, train: bool,
                  detections: bool = False) -> NocsObjectDataset:

@@ -27,7 +27,7 @@ from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
 from fsnet.data.components.nocs_layout import SUBSET_DIR, NocsFrame, NocsLayout
 from fsnet.data.components.nocs_objects import seed_worker
-from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, evenly_spaced, train_frame_subset
+from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, split_frame_lists
 
 DEFAULT_AUGMENT: Mapping[str, Any] = MappingProxyType(ImageAugmentConfig().to_dict())
 """The default training augmentation: every :class:`ImageAugmentConfig` default (read-only)."""
@@ -129,16 +129,8 @@ class NocsFrameDataModule(L.LightningDataModule):
 
     def split_frames(self) -> dict[str, list[NocsFrame]]:
         """The frames of the train, val and test sets (no labels read)."""
-        train = self.layout.split_frames("train")
-        test = self.layout.split_frames("test")
-        source = test if self.val_split == "test" else train
-        val_idx = evenly_spaced(len(source), self.val_frames)
-        val = [source[i] for i in val_idx]
-        if self.val_split == "train":
-            held = set(val_idx.tolist())
-            train = [f for i, f in enumerate(train) if i not in held]
-        train = train_frame_subset(train, self.train_fraction, self.subset_seed)
-        return {"train": train, "val": val, "test": test}
+        return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
+                                 self.subset_seed)
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
