@@ -85,3 +85,22 @@ def test_two_process_ddp_gathers_every_test_frames_detections(detector_cfg, tmp_
     train(cfg)
     frames = {d.frame for d in load_detections(out)}
     assert len(frames) == 4  # the tiny test split: each rank saw half of it, rank 0 wrote all
+
+
+def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
+    from conftest import detector_overrides
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    overrides = [o for o in detector_overrides(tiny_root, tmp_path) if o != "~logger.tensorboard"]
+    cfg = compose_config("train", [*overrides, "+experiment=detector_tiny", "trainer.max_epochs=1",
+                                   "trainer.limit_train_batches=1", "trainer.num_sanity_val_steps=0", "test=false",
+                                   "callbacks.detection_images.min_score=0.0",
+                                   "callbacks.model_checkpoint.monitor=null"])
+    OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
+    GlobalHydra.instance().clear()
+    train(cfg)
+    (events,) = (tmp_path / "run").rglob("events.out.tfevents.*")
+    accumulator = EventAccumulator(str(events))
+    accumulator.Reload()
+    assert "val/detections" in accumulator.Tags()["images"]
+    assert "val/map_50" in accumulator.Tags()["scalars"]

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_only
 
-from fsnet.callbacks.pose_images import PoseImageLogger
+from fsnet.callbacks.pose_images import tensorboard_writer
 from fsnet.constants import CATEGORIES
 
 TRUE_COLOUR = (255, 255, 255)
@@ -58,7 +58,7 @@ class DetectionImageLogger(L.Callback):
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         vis = getattr(pl_module, "vis_batch", None)
-        writer = PoseImageLogger._tensorboard(trainer)
+        writer = tensorboard_writer(trainer)
         if vis is None or writer is None or trainer.sanity_checking \
                 or trainer.current_epoch % self.every_n_epochs:
             return

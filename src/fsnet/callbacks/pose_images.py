@@ -16,6 +16,15 @@ TRUE_COLOUR = (255, 255, 255)
 PRED_COLOUR = (0, 160, 255)
 
 
+def tensorboard_writer(trainer: L.Trainer):
+    """The TensorBoard ``SummaryWriter`` among the trainer's loggers, or None."""
+    for logger in trainer.loggers:
+        experiment = getattr(logger, "experiment", None)
+        if experiment is not None and hasattr(experiment, "add_image"):
+            return experiment
+    return None
+
+
 def draw_box(image: np.ndarray, corners_uv: np.ndarray, colour: tuple[int, int, int], thickness: int = 2) -> None:
     """Draw the 12 edges of a projected box (8, 2) pixels onto an RGB uint8 image, in place."""
     for a, b in box_edges().tolist():
@@ -52,18 +61,10 @@ class PoseImageLogger(L.Callback):
     def __init__(self, every_n_epochs: int = 1) -> None:
         self.every_n_epochs = max(1, int(every_n_epochs))
 
-    @staticmethod
-    def _tensorboard(trainer: L.Trainer):
-        for logger in trainer.loggers:
-            experiment = getattr(logger, "experiment", None)
-            if experiment is not None and hasattr(experiment, "add_image"):
-                return experiment
-        return None
-
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         vis = getattr(pl_module, "vis_batch", None)
-        writer = self._tensorboard(trainer)
+        writer = tensorboard_writer(trainer)
         if vis is None or writer is None or trainer.sanity_checking \
                 or trainer.current_epoch % self.every_n_epochs:
             return
