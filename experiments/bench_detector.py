@@ -17,9 +17,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
-from collections.abc import Callable
 
 import torch
 from hydra.core.global_hydra import GlobalHydra
@@ -28,25 +25,9 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.yolo_postprocess import postprocess
 from fsnet.utils.config import compose_config
+from fsnet.utils.timing import matmul_rate, time_call
 
 VARIANTS: tuple[str, ...] = ("yolov3_tiny", "yolov3")
-
-
-def _time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
-def matmul_rate(size: int = 2048, repeats: int = 5) -> float:
-    """fp32 GEMM rate in GFLOP/s (median over repeats) at the current thread count."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    return 2 * size**3 / _time(lambda: a @ b, repeats, warmup=2) / 1e9
 
 
 def build(variant: str, image_hw: tuple[int, int]) -> torch.nn.Module:
@@ -81,11 +62,11 @@ def main(argv: list[str] | None = None) -> None:
             with counter:
                 net(image)
             gflop = counter.get_total_flops() / 1e9
-            plain = _time(lambda net=net, image=image: net(image), args.repeats)
-            forward = _time(lambda fused=fused, image=image: fused(image), args.repeats)
+            plain = time_call(lambda net=net, image=image: net(image), args.repeats)[0]
+            forward = time_call(lambda fused=fused, image=image: fused(image), args.repeats)[0]
             outputs = fused(image)
-            post = _time(lambda net=net, outputs=outputs: postprocess(outputs, net.anchors, net.strides, 0.25),
-                         args.repeats)
+            post = time_call(lambda net=net, outputs=outputs: postprocess(outputs, net.anchors, net.strides, 0.25),
+                             args.repeats)[0]
         implied = gflop / rate
         params = sum(p.numel() for p in net.parameters()) / 1e6
         rows.append((variant, params, gflop, forward, post, implied))

@@ -18,8 +18,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 
 import torch
@@ -29,6 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
+from fsnet.utils.timing import matmul_rate, time_call
 
 # ------------------------------------------------------------------------------ straightforward network
 
@@ -109,25 +108,6 @@ def straightforward_forward(
 # ----------------------------------------------------------------------------------------- benchmark
 
 
-def _time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> tuple[float, float]:
-    """(median, min) wall time of ``fn`` in seconds (the min: uncontended speed)."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
-
-
-def matmul_rate(size: int = 2048, repeats: int = 5) -> float:
-    """fp32 GEMM rate in GFLOP/s (median over repeats) at the current thread count."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    t = _time(lambda: a @ b, repeats, warmup=2)[0]
-    return 2 * size**3 / t / 1e9
-
-
 def _inputs(batch: int, num_points: int, seed: int) -> tuple[Tensor, Tensor, Tensor]:
     g = torch.Generator().manual_seed(seed)
     centre = torch.tensor([0.0, 0.0, 0.8])
@@ -200,7 +180,7 @@ def main(argv: list[str] | None = None) -> None:
                 ("fast", model),
                 ("straightforward", lambda p, c: straightforward_forward(model, p, c)),
             ):
-                med, best = (t / batch for t in _time(lambda fn=fn, p=pts, c=cat: fn(p, c), reps))
+                med, best = (t / batch for t in time_call(lambda fn=fn, p=pts, c=cat: fn(p, c), reps))
                 results[(name, batch)] = med
                 flops = flops_fast if name == "fast" else flops_ref
                 print(
@@ -223,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
             opt.step()
 
         train_flops = _count_flops(step)
-        med, best = _time(step, max(1, reps - 1) if name == "straightforward" else reps)
+        med, best = time_call(step, max(1, reps - 1) if name == "straightforward" else reps)
         steps[name] = (med, batch)
         print(
             f"train step batch {batch:2d} {name:15s}: {med:6.2f} s (min {best:6.2f}; "

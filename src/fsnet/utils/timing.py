@@ -1,0 +1,28 @@
+"""Wall-clock timing helpers of the benchmarks (``experiments/``)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+
+
+def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> tuple[float, float]:
+    """(median, min) wall time of ``fn`` in seconds over ``repeats`` calls after ``warmup`` untimed ones
+    (the min: the uncontended speed)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times)
+
+
+def matmul_rate(size: int = 2048, repeats: int = 5) -> float:
+    """fp32 GEMM rate in GFLOP/s (median over repeats) at the current thread count."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    return 2 * size**3 / time_call(lambda: a @ b, repeats, warmup=2)[0] / 1e9
