@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_only
 
-from fsnet.callbacks.pose_images import tensorboard_writer
+from fsnet.callbacks.pose_images import picture_writer
 from fsnet.constants import CATEGORIES
 
 TRUE_COLOUR = (255, 255, 255)
@@ -57,11 +57,10 @@ class DetectionImageLogger(L.Callback):
 
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        vis = getattr(pl_module, "vis_batch", None)
-        writer = tensorboard_writer(trainer)
-        if vis is None or writer is None or trainer.sanity_checking \
-                or trainer.current_epoch % self.every_n_epochs:
+        target = picture_writer(trainer, pl_module, self.every_n_epochs)
+        if target is None:
             return
+        writer, vis = target
         pictures = [draw_detections(image, pred["input_boxes"], pred["labels"], pred["scores"], gt[:, 1:],
                                     self.min_score)
                     for image, pred, gt in zip(vis["images"], vis["pred"], vis["gt"], strict=False)]

@@ -16,12 +16,17 @@ TRUE_COLOUR = (255, 255, 255)
 PRED_COLOUR = (0, 160, 255)
 
 
-def tensorboard_writer(trainer: L.Trainer):
-    """The TensorBoard ``SummaryWriter`` among the trainer's loggers, or None."""
+def picture_writer(trainer: L.Trainer, pl_module: L.LightningModule, every_n_epochs: int):
+    """``(TensorBoard SummaryWriter, pl_module.vis_batch)`` when a picture callback should draw now, else None:
+    not while sanity checking, every ``every_n_epochs``-th epoch, only with a TensorBoard logger and a kept
+    validation batch."""
+    vis = getattr(pl_module, "vis_batch", None)
+    if vis is None or trainer.sanity_checking or trainer.current_epoch % every_n_epochs:
+        return None
     for logger in trainer.loggers:
         experiment = getattr(logger, "experiment", None)
         if experiment is not None and hasattr(experiment, "add_image"):
-            return experiment
+            return experiment, vis
     return None
 
 
@@ -63,11 +68,10 @@ class PoseImageLogger(L.Callback):
 
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        vis = getattr(pl_module, "vis_batch", None)
-        writer = tensorboard_writer(trainer)
-        if vis is None or writer is None or trainer.sanity_checking \
-                or trainer.current_epoch % self.every_n_epochs:
+        target = picture_writer(trainer, pl_module, self.every_n_epochs)
+        if target is None:
             return
+        writer, vis = target
         dataset = trainer.datamodule.val_set
         step = trainer.global_step
         writer.add_image("val/boxes", self.box_panel(vis, dataset), step, dataformats="HWC")
