@@ -5,9 +5,13 @@ baseline: every 3DGC layer gathers the per-neighbour (B, N, k, S*C) tensors, poo
 point before subsampling, and the heads run on the fully upsampled and concatenated per-point features.
 It uses the weights of a :class:`fsnet.models.components.fsnet_net.FSNet` and the same neighbour graphs and
 point choices, so both give the same numbers (``tests/models/test_fsnet_net.py`` checks outputs and
-gradients). The benchmark measures, in one run: the machine's fp32 matmul rate, the network's FLOPs
-(``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1 and 32 and a training step
-(forward + backward + Adam) at batch 32 for both formulations, and prints the headline last.
+gradients). The library's formulation runs its 3DGC neighbour max in the compiled CPU kernel
+(``support_max_backend=auto``, :mod:`fsnet.models.components.support_max_native`); ``fast (torch ops)``
+is the same restructured network with that max in chunked torch ops (``support_max_backend=torch``), the
+fallback where no compiler is available. The benchmark measures, in one run: the machine's fp32 matmul
+rate, the network's FLOPs (``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1
+and 32 and a training step (forward + backward + Adam) at batch 32 for the formulations, and prints the
+headline last.
 
 Usage::
 
@@ -27,6 +31,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
+from fsnet.models.components.support_max_native import native_kernel_error
 from fsnet.utils.timing import matmul_rate, time_call
 
 # ------------------------------------------------------------------------------ straightforward network
@@ -98,9 +103,10 @@ def straightforward_forward(
     )
     index, mask = model.select(seg_logits, object_mask, generator)
     x = torch.cat([gather_points(dense, index), one_hot.unsqueeze(1).expand(b, index.shape[1], -1)], -1)
+    centroid, centred = model.centre_head_points(points, index, mask)
     out = {"seg_logits": seg_logits, "recon": recon}
-    out.update(model.rotation_head.forward_dense(x))
-    out.update(model.residuals(points, one_hot, index, mask))
+    out.update(model.rotation_head.forward_dense(x, centred))
+    out.update(model.residuals(centroid, centred, one_hot))
     out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
     return out
 
@@ -148,18 +154,23 @@ def main(argv: list[str] | None = None) -> None:
 
     rate = matmul_rate(repeats=reps + 2)
     model = FSNet()
+    torch_ops = FSNet(support_max_backend="torch")
+    torch_ops.load_state_dict(model.state_dict())
+    kernel_error = native_kernel_error()
+    print(f"native 3DGC kernel: {'built' if kernel_error is None else 'NOT available: ' + kernel_error}")
     print(f"threads {args.threads}, points {args.points}, parameters {count_parameters(model) / 1e6:.3f} M")
     print(f"fp32 matmul rate: {rate:.0f} GFLOP/s (2048^3 GEMM, median)")
 
     # Same maths check (eval mode, one object batch).
-    model.eval()
+    model.eval(), torch_ops.eval()
     pts, cat, mask = _inputs(4, args.points, 1)
     with torch.no_grad():
-        fast, ref = model(pts, cat), straightforward_forward(model, pts, cat)
-    diff = max(
-        (fast[k] - ref[k]).abs().max().item() for k in ("seg_logits", "recon", "green", "red", "t_residual")
-    )
-    print(f"max |fast - straightforward| over outputs: {diff:.2e}")
+        fast, chunked, ref = model(pts, cat), torch_ops(pts, cat), straightforward_forward(model, pts, cat)
+    for name, other in (("straightforward", ref), ("fast (torch ops)", chunked)):
+        diff = max(
+            (fast[k] - other[k]).abs().max().item() for k in ("seg_logits", "recon", "green", "red", "t_residual")
+        )
+        print(f"max |fast - {name}| over outputs: {diff:.2e}")
 
     # FLOPs per object (forward, eval).
     pts1, cat1, _ = _inputs(1, args.points, 2)
@@ -178,24 +189,26 @@ def main(argv: list[str] | None = None) -> None:
             pts, cat, _ = _inputs(batch, args.points, 3)
             for name, fn in (
                 ("fast", model),
+                ("fast (torch ops)", torch_ops),
                 ("straightforward", lambda p, c: straightforward_forward(model, p, c)),
             ):
                 med, best = (t / batch for t in time_call(lambda fn=fn, p=pts, c=cat: fn(p, c), reps))
                 results[(name, batch)] = med
-                flops = flops_fast if name == "fast" else flops_ref
+                flops = flops_ref if name == "straightforward" else flops_fast
                 print(
-                    f"forward batch {batch:2d} {name:15s}: {med * 1e3:7.1f} ms/object "
+                    f"forward batch {batch:2d} {name:16s}: {med * 1e3:7.1f} ms/object "
                     f"(min {best * 1e3:6.1f}), "
                     f"{flops / med / 1e9:4.0f} GFLOP/s = {flops / med / 1e9 / rate:4.0%} of the matmul rate, "
                     f"{med / implied:5.2f}x the time the fast FLOP count implies"
                 )
 
-    model.train()
+    model.train(), torch_ops.train()
     steps = {}
-    for name, batch in (("fast", args.batch), ("straightforward", base_batch)):
+    for name, batch in (("fast", args.batch), ("fast (torch ops)", args.batch), ("straightforward", base_batch)):
         pts, cat, mask = _inputs(batch, args.points, 4)
-        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-        fwd = model if name == "fast" else (lambda p, c, m: straightforward_forward(model, p, c, m))
+        net = torch_ops if name == "fast (torch ops)" else model
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        fwd = net if name != "straightforward" else (lambda p, c, m: straightforward_forward(model, p, c, m))
 
         def step(fwd=fwd, pts=pts, cat=cat, mask=mask, opt=opt):
             opt.zero_grad(set_to_none=True)
@@ -206,7 +219,7 @@ def main(argv: list[str] | None = None) -> None:
         med, best = time_call(step, max(1, reps - 1) if name == "straightforward" else reps)
         steps[name] = (med, batch)
         print(
-            f"train step batch {batch:2d} {name:15s}: {med:6.2f} s (min {best:6.2f}; "
+            f"train step batch {batch:2d} {name:16s}: {med:6.2f} s (min {best:6.2f}; "
             f"{med / batch * 1e3:6.1f} ms/object), "
             f"{train_flops / batch / 1e9:5.1f} GFLOP/object, {train_flops / med / 1e9:4.0f} GFLOP/s = "
             f"{train_flops / med / 1e9 / rate:4.0%} of the matmul rate"
@@ -214,6 +227,12 @@ def main(argv: list[str] | None = None) -> None:
 
     fwd_ratio = results[("straightforward", 1)] / results[("fast", 1)]
     fwd_big = results[("straightforward", args.batch)] / results[("fast", args.batch)]
+    kernel_gain = results[("fast (torch ops)", args.batch)] / results[("fast", args.batch)]
+    step_gain = steps["fast (torch ops)"][0] / steps["fast"][0]
+    print(
+        f"native kernel vs torch ops: forward {kernel_gain:.1f}x, training step {step_gain:.1f}x "
+        f"(batch {args.batch})"
+    )
     t_fast, b_fast = steps["fast"]
     t_ref, b_ref = steps["straightforward"]
     step_ratio = (t_ref / b_ref) / (t_fast / b_fast)

@@ -16,14 +16,17 @@ Building blocks:
 
 Speed. The neighbour max of a graph conv touches ``k * S * C`` values per point, which the
 straightforward formulation materialises as (B, N, k, S*C) tensors (about 1.2 GB per tensor for the first
-layer at batch 32 x 1028 points) and keeps several of them for autograd. :func:`support_max` computes the
-same numbers in cache-sized chunks of points, visited along a Z-order curve (:func:`spatial_order`) so that
-the feature rows a chunk gathers are few and cached, with preallocated buffers and in-place ops, inside a
-custom autograd function that stores nothing but its inputs and recomputes each chunk in the backward pass
-(one-hot of the maxima from float ops; exactly tied maxima, e.g. from duplicated points, share the
-gradient). Only the gradient w.r.t. the point coordinates is not propagated: points are data, and the
-neighbour graph is not differentiable anyway. The heads' first layers use :meth:`PointFeatures.project`
-(nearest upsampling commutes with a linear map, so each resolution is projected on its own points).
+layer at batch 32 x 1028 points) and keeps several of them for autograd. :func:`support_max` never does:
+on CPU it runs a fused kernel (:mod:`fsnet.models.components.support_max_native`: one running max of S*C
+values per point, vectorised, multi-threaded; the backward pass uses the saved arg-max neighbours); elsewhere,
+or where the kernel cannot be built, it computes the same numbers in torch ops on cache-sized chunks of
+points, visited along a Z-order curve (:func:`spatial_order`) so that the feature rows a chunk gathers are
+few and cached, with preallocated buffers and in-place ops, inside a custom autograd function that stores
+nothing but its inputs and recomputes each chunk in the backward pass (one-hot of the maxima from float
+ops; exactly tied maxima, e.g. from duplicated points, share the gradient). Only the gradient w.r.t. the
+point coordinates is not propagated: points are data, and the neighbour graph is not differentiable
+anyway. The heads' first layers use :meth:`PointFeatures.project` (nearest upsampling commutes with a
+linear map, so each resolution is projected on its own points).
 """
 
 from __future__ import annotations
@@ -37,12 +40,24 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from fsnet.models.components.support_max_native import (
+    NativeSupportMax,
+    native_applicable,
+    native_kernel,
+    native_kernel_error,
+)
+
 POOL_SAMPLING_MODES = ("random", "fps", "stride")
 """How a pooling layer chooses the points it keeps: ``random`` (a uniformly random subset per batch element,
 as the reference; needs training mode), ``fps`` (farthest-point sampling; in eval mode it starts at the point
 farthest from the centroid, which makes it independent of the point order; in training mode at a random
 point), ``stride`` (every ``N // m``-th point in input order; free, deterministic, and a uniformly random
 subset whenever the input points come in random order)."""
+
+SUPPORT_MAX_BACKENDS = ("auto", "native", "torch")
+"""How :func:`support_max` computes: ``native`` (the fused CPU kernel of
+:mod:`fsnet.models.components.support_max_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
+any device), ``auto`` (native where it applies and builds, else torch). All give the same numbers."""
 
 DEFAULT_CHUNK_ELEMS = 1 << 17
 """Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time (512 KiB of
@@ -340,6 +355,21 @@ class _SupportMax(torch.autograd.Function):
         return None, grad_kernel, grad_feats, None, None, None
 
 
+def _use_native(backend: str, *tensors: Tensor | None) -> bool:
+    if backend not in SUPPORT_MAX_BACKENDS:
+        raise ValueError(f"support_max backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return False
+    if not native_applicable(*tensors):
+        if backend == "native":
+            raise ValueError("support_max backend 'native' takes float32 CPU tensors only; use 'auto' or 'torch'")
+        return False
+    if backend == "native":
+        native_kernel()  # raises with the build error
+        return True
+    return native_kernel_error() is None
+
+
 def support_max(
     directions: Tensor,
     kernel: Tensor,
@@ -348,6 +378,7 @@ def support_max(
     support_features: Tensor | None = None,
     order: Tensor | None = None,
     chunk_elems: int | None = None,
+    backend: str = "auto",
 ) -> Tensor:
     """Neighbour-max term of a 3DGC layer, without materialising (B, N, k, S*C).
 
@@ -364,7 +395,8 @@ def support_max(
         order: optional (B, N) permutation in which to process the points; a spatially coherent one
             (:func:`spatial_order`) keeps the gathered feature rows of a chunk in cache. Speed only.
         chunk_elems: values of the neighbour tensor processed at a time (default
-            :data:`DEFAULT_CHUNK_ELEMS`). Speed only.
+            :data:`DEFAULT_CHUNK_ELEMS`). Speed only, ``torch`` backend only.
+        backend: one of :data:`SUPPORT_MAX_BACKENDS`. Speed only.
 
     Returns:
         (B, N, C).
@@ -386,6 +418,9 @@ def support_max(
         feats = support_features.reshape(b * n, sc)
     flat_nbr = _flat_index(neighbors, n).reshape(b * n, k)
     dirs = directions.detach().reshape(b * n, k, 3)
+    if _use_native(backend, dirs, kernel, feats):
+        # The kernel keeps its working set in L1 whatever the point order, so ``order`` is not needed.
+        return NativeSupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, n).view(b, n, -1)
     if order is not None:
         if order.shape != (b, n):
             raise ValueError(f"support_max: expected order {(b, n)}, got {tuple(order.shape)}")
@@ -410,12 +445,12 @@ class SurfaceConv(nn.Module):
     Args:
         kernels: K, output channels.
         supports: S, support directions per kernel.
-        chunk_elems: see :func:`support_max`.
+        chunk_elems, backend: see :func:`support_max`.
     """
 
-    def __init__(self, kernels: int, supports: int, chunk_elems: int | None = None):
+    def __init__(self, kernels: int, supports: int, chunk_elems: int | None = None, backend: str = "auto"):
         super().__init__()
-        self.kernels, self.supports, self.chunk_elems = kernels, supports, chunk_elems
+        self.kernels, self.supports, self.chunk_elems, self.backend = kernels, supports, chunk_elems, backend
         self.directions = nn.Parameter(torch.empty(3, supports * kernels))
         bound = 1.0 / math.sqrt(supports * kernels)
         nn.init.uniform_(self.directions, -bound, bound)
@@ -431,8 +466,9 @@ class SurfaceConv(nn.Module):
             (B, N, K) >= 0.
         """
         return support_max(
-            directions, self.unit_directions(), neighbors, self.supports, None, order, self.chunk_elems
-        )
+            directions, self.unit_directions(), neighbors, self.supports, None, order, self.chunk_elems,
+            self.backend,
+        )  # fmt: skip
 
 
 class GraphConv(nn.Module):
@@ -442,13 +478,20 @@ class GraphConv(nn.Module):
         in_channels: C_in.
         out_channels: C_out.
         supports: S.
-        chunk_elems: see :func:`support_max`.
+        chunk_elems, backend: see :func:`support_max`.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, supports: int, chunk_elems: int | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        supports: int,
+        chunk_elems: int | None = None,
+        backend: str = "auto",
+    ):
         super().__init__()
         self.in_channels, self.out_channels, self.supports = in_channels, out_channels, supports
-        self.chunk_elems = chunk_elems
+        self.chunk_elems, self.backend = chunk_elems, backend
         # One linear map: rows [0, C_out) give the centre feature, rows C_out + s*C_out + c support s.
         self.weight = nn.Parameter(torch.empty((supports + 1) * out_channels, in_channels))
         self.bias = nn.Parameter(torch.empty((supports + 1) * out_channels))
@@ -484,8 +527,9 @@ class GraphConv(nn.Module):
         centre = F.linear(features, self.weight[:c], self.bias[:c])
         support = F.linear(features, self.weight[c:], self.bias[c:])
         return centre + support_max(
-            directions, self.unit_directions(), neighbors, self.supports, support, order, self.chunk_elems
-        )
+            directions, self.unit_directions(), neighbors, self.supports, support, order, self.chunk_elems,
+            self.backend,
+        )  # fmt: skip
 
 
 class GraphPool(nn.Module):
@@ -679,7 +723,7 @@ class GCN3DEncoder(nn.Module):
             (default ``random`` as the reference; ``fps`` then starts at a random point).
         eval_sampling: pooling point choice in eval mode: ``stride`` (default) or ``fps``; both deterministic.
         final_bn_relu: BatchNorm + ReLU after the last graph conv too (the reference leaves it raw).
-        chunk_elems: see :func:`support_max`.
+        chunk_elems, backend: see :func:`support_max` (speed only).
     """
 
     def __init__(
@@ -693,9 +737,12 @@ class GCN3DEncoder(nn.Module):
         eval_sampling: str = "stride",
         final_bn_relu: bool = True,
         chunk_elems: int | None = None,
+        backend: str = "auto",
     ):
         super().__init__()
         widths = tuple(int(w) for w in widths)
+        if backend not in SUPPORT_MAX_BACKENDS:
+            raise ValueError(f"GCN3DEncoder backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
         if len(widths) != 5 or min(widths) < 1:
             raise ValueError(f"GCN3DEncoder: expected 5 positive widths, got {widths}")
         if train_sampling not in POOL_SAMPLING_MODES:
@@ -712,9 +759,9 @@ class GCN3DEncoder(nn.Module):
         self.train_sampling, self.eval_sampling = train_sampling, eval_sampling
         self.final_bn_relu = final_bn_relu
         self.levels = [0, 0, 1, 1, 2]
-        self.surface = SurfaceConv(widths[0], supports, chunk_elems)
+        self.surface = SurfaceConv(widths[0], supports, chunk_elems, backend)
         self.convs = nn.ModuleList(
-            [GraphConv(widths[i - 1], widths[i], supports, chunk_elems) for i in range(1, 5)]
+            [GraphConv(widths[i - 1], widths[i], supports, chunk_elems, backend) for i in range(1, 5)]
         )
         self.norms = nn.ModuleList([nn.BatchNorm1d(w) for w in widths[1:4]])
         if final_bn_relu:

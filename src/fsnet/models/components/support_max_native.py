@@ -1,0 +1,127 @@
+"""The 3DGC neighbour max as one fused CPU kernel (``csrc/support_max.cpp``), compiled on first use.
+
+:func:`fsnet.models.components.gcn3d.support_max` computes ``sum_s max_j ReLU(<d_ij, k_s>) [* f_js]``. In
+torch ops that needs the (rows, k, S*C) neighbour tensor, or a loop over cache-sized chunks of it; the
+kernel keeps one running max of S*C values per point instead, in a vectorised loop over the neighbours, on
+ATen's intra-op threads. Training saves the arg-max neighbour (one byte per output value and support), so
+the backward pass reads S*C values per point instead of recomputing k*S*C.
+
+The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
+into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
+source version and CPU instruction set, which takes about a minute; later processes load it in well under
+a second. :func:`native_kernel_error` says why it cannot be used, if it cannot.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import warnings
+from pathlib import Path
+from types import ModuleType
+
+import torch
+from torch import Tensor
+
+SOURCE = Path(__file__).with_name("csrc") / "support_max.cpp"
+
+_ARCH_FLAGS = {
+    "AVX512": ["-mavx512f", "-mavx512bw", "-mavx512dq", "-mavx512vl", "-mfma", "-mavx2"],
+    "AVX2": ["-mavx2", "-mfma"],
+}
+"""Instruction-set flags per torch CPU capability; the capability is part of the build's name, so one
+extension cache shared by different machines (a network home directory) never serves the wrong code."""
+
+
+def _cpu_capability() -> str:
+    get = getattr(torch.backends.cpu, "get_cpu_capability", None)
+    return get() if get is not None else "DEFAULT"
+
+
+@functools.cache
+def _load() -> tuple[ModuleType | None, str | None]:
+    """(module, None) or (None, why it failed). Built at most once per process."""
+    try:
+        from torch.utils import cpp_extension
+
+        cpp_extension.verify_ninja_availability()
+        capability = _cpu_capability()
+        flags = _ARCH_FLAGS.get(capability, [])
+        digest = hashlib.sha1(SOURCE.read_bytes() + " ".join(flags).encode()).hexdigest()[:12]
+        module = cpp_extension.load(
+            name=f"fsnet_support_max_{capability.lower()}_{digest}",
+            sources=[str(SOURCE)],
+            extra_cflags=["-O3", "-fopenmp", *flags],
+            extra_ldflags=["-fopenmp"],
+            verbose=False,
+        )
+        return module, None
+    except Exception as err:  # noqa: BLE001 - any build failure means "use the torch formulation"
+        reason = f"{type(err).__name__}: {err}".strip()
+        warnings.warn(
+            f"fsnet: the native 3DGC kernel could not be built ({reason}); the torch formulation is used "
+            "(same results, several times slower on CPU)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None, reason
+
+
+def native_kernel_error() -> str | None:
+    """None when the compiled kernel is usable, else the reason (compiler, ninja, build error)."""
+    return _load()[1]
+
+
+def native_kernel() -> ModuleType:
+    """The compiled extension; RuntimeError naming the reason when it cannot be built."""
+    module, error = _load()
+    if module is None:
+        raise RuntimeError(f"the native 3DGC kernel ({SOURCE}) could not be built: {error}")
+    return module
+
+
+def native_applicable(*tensors: Tensor | None) -> bool:
+    """Whether the kernel can take these tensors: float32 on the CPU."""
+    return all(t is None or (t.device.type == "cpu" and t.dtype == torch.float32) for t in tensors)
+
+
+class NativeSupportMax(torch.autograd.Function):
+    """Autograd wrapper of the kernel. Inputs are flattened over the batch (rows R = B * N, ``neighbors``
+    are global row indices within each row's own object); no gradient for the directions."""
+
+    @staticmethod
+    def forward(ctx, dirs, kernel, feats, neighbors, num_supports, rows_per_object):
+        module = native_kernel()
+        empty = dirs.new_empty(0, kernel.shape[1])
+        save = ctx.needs_input_grad[1] or ctx.needs_input_grad[2]  # keep the arg-max only for a backward
+        out, argmax = module.forward(
+            dirs.contiguous(),
+            kernel.contiguous(),
+            empty if feats is None else feats.contiguous(),
+            neighbors.contiguous(),
+            num_supports,
+            save,
+        )
+        ctx.save_for_backward(dirs, kernel, feats, neighbors, argmax)
+        ctx.num_supports, ctx.rows_per_object = num_supports, rows_per_object
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        dirs, kernel, feats, neighbors, argmax = ctx.saved_tensors
+        need_kernel = ctx.needs_input_grad[1]
+        need_feats = feats is not None and ctx.needs_input_grad[2]
+        grad_kernel, grad_feats = native_kernel().backward(
+            grad_out.contiguous(),
+            dirs.contiguous(),
+            kernel.contiguous(),
+            dirs.new_empty(0, kernel.shape[1]) if feats is None else feats.contiguous(),
+            neighbors.contiguous(),
+            argmax,
+            ctx.num_supports,
+            ctx.rows_per_object,
+            need_kernel,
+            need_feats,
+        )
+        return None, grad_kernel, grad_feats if need_feats else None, None, None, None

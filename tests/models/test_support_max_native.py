@@ -1,0 +1,141 @@
+"""The compiled CPU kernel of the 3DGC neighbour max: same values and gradients as the formula, the torch
+formulation and the whole network; threads; the backend switch and its fallback."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from fsnet.models.components import support_max_native
+from fsnet.models.components.batchnorm_folding import linear_bn
+from fsnet.models.components.fsnet_net import FSNet
+from fsnet.models.components.gcn3d import gather_points, knn, neighbor_directions, support_max
+from fsnet.models.components.support_max_native import native_kernel_error
+
+pytestmark = pytest.mark.skipif(
+    native_kernel_error() is not None, reason=f"native kernel not buildable here: {native_kernel_error()}"
+)
+
+
+def naive_support_max(d, kernel, nbr, s, feats=None):
+    b, n, k, _ = d.shape
+    theta = torch.relu(d @ kernel)
+    if feats is not None:
+        theta = theta * gather_points(feats, nbr)
+    return theta.view(b, n, k, s, -1).max(dim=2)[0].sum(dim=2)
+
+
+def _graph(b, n, k, seed):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.randn(b, n, 3, generator=g) * 0.05
+    nbr = knn(pts, k)
+    return nbr, neighbor_directions(pts, nbr), g
+
+
+@pytest.mark.parametrize("with_features", [False, True])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_native_matches_the_formula_values_and_grads(with_features, threads):
+    b, n, k, s, c = 3, 50, 6, 3, 7
+    nbr, d, g = _graph(b, n, k, seed=1)
+    kernel = torch.nn.functional.normalize(torch.randn(3, s * c, generator=g), dim=0).requires_grad_()
+    feats = torch.randn(b, n, s * c, generator=g).requires_grad_() if with_features else None
+    inputs = [kernel] + ([feats] if with_features else [])
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        got = support_max(d, kernel, nbr, s, feats, backend="native")
+        want = naive_support_max(d, kernel, nbr, s, feats)
+        assert torch.allclose(got, want, atol=1e-6)
+        grad_out = torch.randn(got.shape, generator=g)
+        for a, w in zip(
+            torch.autograd.grad(got, inputs, grad_out), torch.autograd.grad(want, inputs, grad_out), strict=True
+        ):
+            assert torch.allclose(a, w, atol=1e-5), (a - w).abs().max()
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_native_without_grad_saves_nothing_and_agrees():
+    nbr, d, g = _graph(2, 40, 5, seed=2)
+    kernel = torch.randn(3, 8, generator=g).requires_grad_()
+    feats = torch.randn(2, 40, 8, generator=g)
+    with torch.no_grad():
+        a = support_max(d, kernel, nbr, 2, feats, backend="native")
+    assert torch.allclose(a, support_max(d, kernel, nbr, 2, feats, backend="torch"), atol=1e-6)
+
+
+def test_native_ties_give_the_same_kernel_gradient_and_feature_total():
+    # Duplicated points tie exactly; the kernel credits one winner where the torch formulation shares, so
+    # the per-copy feature gradients differ but their sums (and the kernel gradient) are the same.
+    g = torch.Generator().manual_seed(0)
+    base = torch.randn(1, 10, 3, generator=g) * 0.05
+    nbr = knn(torch.cat([base, base], dim=1), 5)
+    d = neighbor_directions(torch.cat([base, base], dim=1), nbr)
+    kernel = torch.randn(3, 4, generator=g).requires_grad_()
+    f = torch.rand(1, 10, 4, generator=g) + 0.5
+    feats = torch.cat([f, f], dim=1).requires_grad_()
+    grads = {}
+    for backend in ("native", "torch"):
+        out = support_max(d, kernel, nbr, 2, feats, backend=backend)
+        grads[backend] = torch.autograd.grad(out.sum(), [kernel, feats])
+    (kn, fn), (kt, ft) = grads["native"], grads["torch"]
+    assert torch.allclose(kn, kt, atol=1e-5)
+    assert torch.allclose(fn[0, :10] + fn[0, 10:], ft[0, :10] + ft[0, 10:], atol=1e-5)
+
+
+def _tiny(backend):
+    torch.manual_seed(0)
+    model = FSNet.tiny(support_max_backend=backend)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    return model
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_network_outputs_and_gradients_equal_across_backends(train):
+    g = torch.Generator().manual_seed(3)
+    pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    cat = torch.randint(0, 6, (3,), generator=g)
+    mask = torch.rand(3, 256, generator=g) < 0.5
+    outs, grads = {}, {}
+    for backend in ("native", "torch"):
+        model = _tiny(backend).train(train)
+        torch.manual_seed(5)
+        out = model(pts, cat, mask if train else None)
+        loss = sum(out[k].square().mean() for k in ("seg_logits", "recon", "green", "red", "t_residual"))
+        outs[backend], grads[backend] = out, torch.autograd.grad(loss, list(model.parameters()))
+    for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
+        assert torch.allclose(outs["native"][k], outs["torch"][k], atol=1e-4), k
+    for a, b in zip(grads["native"], grads["torch"], strict=True):
+        # float32 rounding, amplified by batch statistics over 3 objects: 1e-3 of the largest gradient
+        assert torch.allclose(a, b, atol=2e-3 * max(1.0, b.abs().max().item())), (a - b).abs().max()
+
+
+def test_backend_errors_and_fallback(monkeypatch):
+    nbr, d, g = _graph(1, 20, 4, seed=4)
+    kernel = torch.randn(3, 4, generator=g)
+    with pytest.raises(ValueError, match="backend"):
+        support_max(d, kernel, nbr, 2, backend="fast")
+    with pytest.raises(ValueError, match="float32 CPU"):
+        support_max(d.double(), kernel.double(), nbr, 2, backend="native")
+    with pytest.raises(ValueError, match="backend"):
+        FSNet.tiny(support_max_backend="gpu")
+    want = support_max(d, kernel, nbr, 2, backend="torch")
+    monkeypatch.setattr(support_max_native, "_load", lambda: (None, "no C++ compiler"))
+    assert torch.allclose(support_max(d, kernel, nbr, 2, backend="auto"), want)  # falls back to torch ops
+    with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
+        support_max(d, kernel, nbr, 2, backend="native")
+
+
+def test_batchnorm_folding_equals_batchnorm_in_eval_only():
+    g = torch.Generator().manual_seed(6)
+    lin, bn = torch.nn.Linear(5, 4), torch.nn.BatchNorm1d(4)
+    bn.running_mean.uniform_(-1, 1)
+    bn.running_var.uniform_(0.5, 2)
+    torch.nn.init.uniform_(bn.weight, -2, 2)  # negative scales too
+    x = torch.randn(16, 5, generator=g)
+    for train in (False, True):
+        lin.train(train), bn.train(train)
+        assert torch.allclose(linear_bn(x, lin, bn), bn(lin(x)), atol=1e-5)
