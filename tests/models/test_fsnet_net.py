@@ -71,7 +71,9 @@ def test_output_shapes(kw):
     assert {k: tuple(v.shape) for k, v in out.items()} == want
 
 
-@pytest.mark.parametrize("kw", ABLATIONS + [dict(eval_pool_sampling="fps", train_pool_sampling="fps")])
+@pytest.mark.parametrize(
+    "kw", ABLATIONS + [dict(eval_pool_sampling="fps", train_pool_sampling="fps"), dict(rot_coords=True)]
+)
 @pytest.mark.parametrize("train", [False, True])
 def test_fast_equals_straightforward_outputs_and_gradients(kw, train):
     straightforward = _straightforward()
@@ -95,7 +97,7 @@ def test_fast_equals_straightforward_outputs_and_gradients(kw, train):
             assert torch.allclose(a, b, atol=1e-10 * scale, rtol=1e-8), name
 
 
-@pytest.mark.parametrize("kw", ABLATIONS)
+@pytest.mark.parametrize("kw", ABLATIONS + [dict(rot_coords=True)])
 def test_gradients_reach_all_parameters(kw):
     model = _model(**kw).eval()  # eval: BatchNorm uses running stats, so biases before it get gradients too
     pts, cat, mask = _inputs(seed=2)
@@ -157,8 +159,9 @@ def test_permutation_equivariance_with_fps_pooling():
         assert torch.allclose(a[k], b[k], atol=1e-10), k
 
 
-def test_shift_invariance_of_the_3dgc_network():
-    model = _model().eval()
+@pytest.mark.parametrize("rot_coords", [False, True])
+def test_shift_invariance_of_the_3dgc_network(rot_coords):
+    model = _model(rot_coords=rot_coords).eval()
     pts, cat, mask = _inputs(seed=6)
     shift = torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64)
     a, b = model(pts, cat, mask), model(pts + shift, cat, mask)
@@ -174,6 +177,34 @@ def test_rotation_changes_the_rotation_outputs():
     centre = pts.mean(dim=1, keepdim=True)
     rotated = (pts - centre) @ q.t() + centre
     assert (model(pts, cat, mask)["green"] - model(rotated, cat, mask)["green"]).abs().max() > 1e-4
+
+
+def test_rotation_coords_are_scale_invariant_and_matter():
+    model, plain = _model(rot_coords=True).eval(), _model().eval()
+    pts, cat, mask = _inputs(seed=8)
+    centre = pts.mean(dim=1, keepdim=True)
+    scaled = (pts - centre) * 1.7 + centre
+    a, b = model(pts, cat, mask), model(scaled, cat, mask)
+    for k in ("green", "red"):
+        assert torch.allclose(a[k], b[k], atol=1e-9), k
+    head = model.rotation_head
+    assert head.decoders["green"].first.in_features == plain.rotation_head.decoders["green"].first.in_features + 3
+    with torch.no_grad():  # the coordinate columns feed the output
+        for dec in head.decoders.values():
+            dec.first.weight[:, -3:] += 1.0
+    assert (model(pts, cat, mask)["green"] - a["green"]).abs().max() > 1e-6
+
+
+def test_metric_output_unit_scales_exactly_the_length_outputs():
+    pts, cat, mask = _inputs(seed=9)
+    metres, decimetres = _model().eval(), _model(metric_output_unit=0.1).eval()
+    a, b = metres(pts, cat, mask), decimetres(pts, cat, mask)  # same weights (same seed)
+    for k in ("recon", "t_residual", "size_residual"):
+        assert torch.allclose(b[k], 0.1 * a[k], atol=1e-12), k
+    for k in ("seg_logits", "green", "red"):
+        assert torch.allclose(b[k], a[k], atol=1e-12), k
+    with pytest.raises(ValueError, match="metric_output_unit"):
+        FSNet.tiny(metric_output_unit=0.0)
 
 
 def test_predicted_mask_used_without_ground_truth():

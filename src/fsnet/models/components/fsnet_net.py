@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.constants import NUM_CATEGORIES
+from fsnet.models.components.batchnorm_folding import linear_params, normalize_unfolded
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, gather_points
 from fsnet.models.components.pointnet import PointMLP, PointNetEncoder, ResidualPointNet
 from fsnet.models.components.rotation_heads import RotationHead
@@ -77,12 +78,15 @@ class SegReconHead(nn.Module):
         global_dim: width of the global feature.
         num_categories: length of the one-hot.
         widths: hidden channels (paper: 512, 512), each with BatchNorm + ReLU.
+        output_unit: metres per unit of the reconstructed coordinates (see ``FSNet``).
     """
 
-    def __init__(self, point_dim: int, global_dim: int, num_categories: int, widths=(512, 512)):
+    def __init__(
+        self, point_dim: int, global_dim: int, num_categories: int, widths=(512, 512), output_unit: float = 1.0
+    ):
         super().__init__()
         widths = tuple(int(w) for w in widths)
-        self.point_dim = point_dim
+        self.point_dim, self.output_unit = point_dim, float(output_unit)
         self.first = nn.Linear(point_dim + global_dim + num_categories, widths[0])
         self.first_norm = nn.BatchNorm1d(widths[0])
         self.rest = PointMLP(widths[0], widths[1:]) if len(widths) > 1 else None
@@ -90,11 +94,11 @@ class SegReconHead(nn.Module):
 
     def _from_first(self, h: Tensor) -> tuple[Tensor, Tensor]:
         b, n, _ = h.shape
-        h = F.relu(self.first_norm(h.reshape(b * n, -1)), inplace=True).view(b, n, -1)
+        h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * n, -1)), inplace=True).view(b, n, -1)
         if self.rest is not None:
             h = self.rest(h)
         out = self.out(h)
-        return out[..., :2], out[..., 2:]
+        return out[..., :2], out[..., 2:] * self.output_unit
 
     def forward(self, features: PointFeatures, one_hot: Tensor) -> tuple[Tensor, Tensor]:
         """Fast path. Args: features of all points; one_hot (B, num_categories).
@@ -102,14 +106,14 @@ class SegReconHead(nn.Module):
         Returns:
             ``(seg_logits (B, N, 2), recon (B, N, 3))``.
         """
-        w = self.first.weight
+        w, b = linear_params(self.first, self.first_norm)
         per_object = torch.cat([features.global_feature, one_hot.to(w.dtype)], dim=1)
-        bias = torch.addmm(self.first.bias, per_object, w[:, self.point_dim :].t())
+        bias = torch.addmm(b, per_object, w[:, self.point_dim :].t())
         return self._from_first(features.project(w[:, : self.point_dim], biases=bias))
 
     def forward_dense(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Straightforward path on x: (B, N, point_dim + global_dim + num_categories)."""
-        return self._from_first(self.first(x))
+        return self._from_first(F.linear(x, *linear_params(self.first, self.first_norm)))
 
 
 class FSNet(nn.Module):
@@ -135,7 +139,15 @@ class FSNet(nn.Module):
         res_fc_widths: FC widths of the residual PointNet.
         res_dropout: dropout of the residual PointNet.
         num_head_points: M, points selected as object for the rotation head and the residual net.
+        metric_output_unit: metres per unit of the outputs that are lengths (reconstructed points, translation
+            and size residuals): the last linear layers then work with O(1) weights although the targets are
+            centimetres (1.0: metres; 0.1: decimetres). Same function class, better conditioned for Adam.
+        rot_coords: also give the rotation decoders the selected points' centred, RMS-normalised
+            coordinates (not in the paper; see :class:`RotationHead`).
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
+        support_max_backend: how the 3DGC neighbour max runs (speed only): ``auto`` (the compiled CPU
+            kernel where it builds, else torch ops), ``native``, ``torch``; see
+            :data:`fsnet.models.components.gcn3d.SUPPORT_MAX_BACKENDS`.
     """
 
     def __init__(
@@ -159,7 +171,10 @@ class FSNet(nn.Module):
         res_fc_widths: tuple[int, ...] | list[int] = (256, 128),
         res_dropout: float = 0.2,
         num_head_points: int = 1000,
+        metric_output_unit: float = 1.0,
+        rot_coords: bool = False,
         chunk_elems: int | None = None,
+        support_max_backend: str = "auto",
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -173,16 +188,20 @@ class FSNet(nn.Module):
         if encoder == "3dgc":
             self.encoder = GCN3DEncoder(
                 encoder_widths, supports, neighbors, pool_rate, pool_neighbors,
-                train_pool_sampling, eval_pool_sampling, final_bn_relu, chunk_elems,
+                train_pool_sampling, eval_pool_sampling, final_bn_relu, chunk_elems, support_max_backend,
             )  # fmt: skip
         else:
             self.encoder = PointNetEncoder(encoder_widths)
         point_dim, global_dim = self.encoder.channels, int(encoder_widths[-1])
-        self.seg_head = SegReconHead(point_dim, global_dim, num_categories, seg_widths)
+        if metric_output_unit <= 0:
+            raise ValueError(f"FSNet: metric_output_unit must be > 0, got {metric_output_unit}")
+        self.seg_head = SegReconHead(point_dim, global_dim, num_categories, seg_widths, metric_output_unit)
         self.rotation_head = RotationHead(
-            point_dim, num_categories, rotation_head, rot_widths, rot_fc_width, rot_dropout
+            point_dim, num_categories, rotation_head, rot_widths, rot_fc_width, rot_dropout, rot_coords
         )
-        self.residual = ResidualPointNet(num_categories, res_widths, res_fc_widths, res_dropout)
+        self.residual = ResidualPointNet(
+            num_categories, res_widths, res_fc_widths, res_dropout, metric_output_unit
+        )
 
     @classmethod
     def tiny(cls, **overrides) -> FSNet:
@@ -227,11 +246,16 @@ class FSNet(nn.Module):
         mask = object_mask if object_mask is not None else seg_logits[..., 1] > seg_logits[..., 0]
         return select_head_points(mask, self.num_head_points, self.training, generator)
 
-    def residuals(self, points: Tensor, one_hot: Tensor, index: Tensor, mask: Tensor) -> dict[str, Tensor]:
-        """Residual PointNet on the selected points, centred by the centroid of the mask's points."""
+    @staticmethod
+    def centre_head_points(points: Tensor, index: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+        """(centroid (B, 3) of the mask's points, the selected points (B, M, 3) minus it), metres."""
         w = mask.to(points.dtype).unsqueeze(-1)
         centroid = (points * w).sum(dim=1) / w.sum(dim=1)
-        t_res, s_res = self.residual(gather_points(points, index) - centroid.unsqueeze(1), one_hot)
+        return centroid, gather_points(points, index) - centroid.unsqueeze(1)
+
+    def residuals(self, centroid: Tensor, centred: Tensor, one_hot: Tensor) -> dict[str, Tensor]:
+        """Residual PointNet on the selected points, centred by the centroid of the mask's points."""
+        t_res, s_res = self.residual(centred, one_hot)
         return {
             "t_residual": t_res,
             "size_residual": s_res,
@@ -273,9 +297,10 @@ class FSNet(nn.Module):
         feats = self.encoder(points, generator)
         seg_logits, recon = self.seg_head(feats, one_hot)
         index, mask = self.select(seg_logits, object_mask, generator)
+        centroid, centred = self.centre_head_points(points, index, mask)
         out = {"seg_logits": seg_logits, "recon": recon}
-        out.update(self.rotation_head(feats, one_hot, index))
-        out.update(self.residuals(points, one_hot, index, mask))
+        out.update(self.rotation_head(feats, one_hot, index, centred))
+        out.update(self.residuals(centroid, centred, one_hot))
         out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
         return out
 

@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from fsnet.models.components.batchnorm_folding import linear_bn
 from fsnet.models.components.gcn3d import PointFeatures
 
 
@@ -43,7 +44,7 @@ class PointMLP(nn.Module):
         h = x.reshape(b * n, -1)
         outs = []
         for i, (lin, bn) in enumerate(zip(self.linears, self.norms, strict=True)):
-            h = bn(lin(h))
+            h = linear_bn(h, lin, bn)
             if self.last_relu or i < len(self.linears) - 1:
                 h = F.relu(h, inplace=True)
             outs.append(h.view(b, n, -1))
@@ -107,6 +108,8 @@ class ResidualPointNet(nn.Module):
         widths: shared-MLP channels.
         fc_widths: FC channels after the max.
         dropout: dropout before the output layer.
+        output_unit: metres per output unit (1: metres, 0.1: decimetres); see ``FSNet``'s
+            ``metric_output_unit``.
     """
 
     def __init__(
@@ -115,9 +118,12 @@ class ResidualPointNet(nn.Module):
         widths: tuple[int, ...] | list[int] = (128, 256, 512),
         fc_widths: tuple[int, ...] | list[int] = (256, 128),
         dropout: float = 0.2,
+        output_unit: float = 1.0,
     ):
         super().__init__()
-        self.num_categories = num_categories
+        if output_unit <= 0:
+            raise ValueError(f"ResidualPointNet: output_unit must be > 0, got {output_unit}")
+        self.num_categories, self.output_unit = num_categories, float(output_unit)
         self.mlp = PointMLP(3, tuple(widths), last_relu=False)
         dims = [widths[-1] + num_categories, *fc_widths]
         self.fcs = nn.ModuleList([nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:], strict=True)])
@@ -139,6 +145,6 @@ class ResidualPointNet(nn.Module):
             )
         h = torch.cat([self.mlp(points).amax(dim=1), one_hot.to(points.dtype)], dim=1)
         for fc, bn in zip(self.fcs, self.fc_norms, strict=True):
-            h = F.relu(bn(fc(h)), inplace=True)
-        out = self.out(self.dropout(h))
+            h = F.relu(linear_bn(h, fc, bn), inplace=True)
+        out = self.out(self.dropout(h)) * self.output_unit
         return out[:, :3], out[:, 3:]

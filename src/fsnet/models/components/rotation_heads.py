@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.geometry.boxes import box_corners
+from fsnet.models.components.batchnorm_folding import linear_bn, linear_params, normalize_unfolded
 from fsnet.models.components.gcn3d import PointFeatures
 
 ROTATION_HEADS = ("decoupled", "g2l")
@@ -93,24 +94,28 @@ class VectorDecoder(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.out = nn.Linear(fc_width, out_dim)
 
+    def first_params(self) -> tuple[Tensor, Tensor]:
+        """(weight, bias) of the first 1x1 conv, its BatchNorm folded in eval mode."""
+        return linear_params(self.first, self.first_norm)
+
     def from_first(self, h: Tensor) -> Tensor:
         """Everything after the first linear map.
 
         Args:
-            h: (B, M, widths[0]) before the first BatchNorm.
+            h: (B, M, widths[0]), ``x W^T + b`` with ``(W, b) = first_params()``.
 
         Returns:
             (B, out_dim).
         """
         b, m, _ = h.shape
-        h = F.relu(self.first_norm(h.reshape(b * m, -1)), inplace=True)
-        h = F.relu(self.second_norm(self.second(h)), inplace=True).view(b, m, -1).amax(dim=1)
-        h = F.relu(self.fc_norm(self.fc(h)), inplace=True)
+        h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * m, -1)), inplace=True)
+        h = F.relu(linear_bn(h, self.second, self.second_norm), inplace=True).view(b, m, -1).amax(dim=1)
+        h = F.relu(linear_bn(h, self.fc, self.fc_norm), inplace=True)
         return self.out(self.dropout(h))
 
     def forward(self, x: Tensor) -> Tensor:
         """Args: x (B, M, in_dim) per-point features. Returns (B, out_dim)."""
-        return self.from_first(self.first(x))
+        return self.from_first(F.linear(x, *self.first_params()))
 
 
 class RotationHead(nn.Module):
@@ -126,6 +131,10 @@ class RotationHead(nn.Module):
         widths: per-point 1x1 conv channels of each decoder (paper: 1024, 256).
         fc_width: FC channels after the max (paper: 256).
         dropout: dropout before the output layer (paper: 0.2).
+        coords: also feed each selected point's coordinates (centred on the object points' centroid,
+            divided by their RMS radius: shift and scale invariant like the encoder) to the decoders' first
+            layer. Not in the paper: the 3DGC features are local and the max over points discards where a
+            feature is, which an axis pointing at a part (a mug's handle, x) needs. Default off.
     """
 
     def __init__(
@@ -136,12 +145,14 @@ class RotationHead(nn.Module):
         widths: tuple[int, int] | list[int] = (1024, 256),
         fc_width: int = 256,
         dropout: float = 0.2,
+        coords: bool = False,
     ):
         super().__init__()
         if kind not in ROTATION_HEADS:
             raise ValueError(f"rotation head: expected one of {ROTATION_HEADS}, got {kind!r}")
         self.kind, self.point_dim, self.num_categories = kind, point_dim, num_categories
-        in_dim = point_dim + num_categories
+        self.coords = bool(coords)
+        in_dim = point_dim + num_categories + (3 if self.coords else 0)
         names = ("green", "red") if kind == "decoupled" else ("corners",)
         self.decoders = nn.ModuleDict(
             {
@@ -157,13 +168,22 @@ class RotationHead(nn.Module):
         rot = rotation_from_box_corners(corners.detach())
         return {"corners": corners, "rotation": rot, "green": rot[:, :, 1], "red": rot[:, :, 0]}
 
-    def forward(self, features: PointFeatures, one_hot: Tensor, index: Tensor) -> dict[str, Tensor]:
+    @staticmethod
+    def normalized_coords(centred: Tensor) -> Tensor:
+        """(B, M, 3) centred coordinates divided by their RMS radius per object (the ``coords`` input)."""
+        rms = centred.square().sum(-1).mean(-1).sqrt().clamp_min(1e-6)
+        return centred / rms.view(-1, 1, 1)
+
+    def forward(
+        self, features: PointFeatures, one_hot: Tensor, index: Tensor, centred: Tensor | None = None
+    ) -> dict[str, Tensor]:
         """Fast path: the decoders' first layers via :meth:`PointFeatures.project` (shared gathers).
 
         Args:
             features: encoder output for all input points.
             one_hot: (B, num_categories) category one-hot.
             index: (B, M) indices of the selected object points.
+            centred: (B, M, 3) those points minus the object centroid (metres); needed with ``coords``.
 
         Returns:
             dict, see the class docstring.
@@ -172,15 +192,24 @@ class RotationHead(nn.Module):
             raise ValueError(
                 f"RotationHead: expected {self.point_dim} feature channels, got {features.channels}"
             )
-        pd, decs = self.point_dim, list(self.decoders.values())
+        if self.coords and (centred is None or centred.shape != (*index.shape, 3)):
+            raise ValueError(f"RotationHead(coords=True): expected centred points {(*index.shape, 3)}")
+        pd, nc, decs = self.point_dim, self.num_categories, list(self.decoders.values())
         oh = one_hot.to(decs[0].first.weight.dtype)
-        weights = [d.first.weight[:, :pd] for d in decs]
-        biases = [torch.addmm(d.first.bias, oh, d.first.weight[:, pd:].t()) for d in decs]
+        params = [d.first_params() for d in decs]
+        weights = [w[:, :pd] for w, _ in params]
+        biases = [torch.addmm(b, oh, w[:, pd : pd + nc].t()) for w, b in params]
         hs = features.project(weights, index, biases)
+        if self.coords:
+            xyz = self.normalized_coords(centred)
+            hs = [h.baddbmm_(xyz, w[:, pd + nc :].t().expand(len(h), 3, -1)) for h, (w, _) in zip(hs, params)]
         return self._outputs(
             {n: d.from_first(h) for (n, d), h in zip(self.decoders.items(), hs, strict=True)}
         )
 
-    def forward_dense(self, x: Tensor) -> dict[str, Tensor]:
-        """Straightforward path on a dense per-point feature x: (B, M, point_dim + num_categories)."""
+    def forward_dense(self, x: Tensor, centred: Tensor | None = None) -> dict[str, Tensor]:
+        """Straightforward path on a dense per-point feature x: (B, M, point_dim + num_categories), plus
+        ``centred`` (B, M, 3) with ``coords``."""
+        if self.coords:
+            x = torch.cat([x, self.normalized_coords(centred)], dim=-1)
         return self._outputs({n: d(x) for n, d in self.decoders.items()})
