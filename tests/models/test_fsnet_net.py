@@ -197,7 +197,7 @@ def test_rotation_coords_are_scale_invariant_and_matter():
 
 def test_metric_output_unit_scales_exactly_the_length_outputs():
     pts, cat, mask = _inputs(seed=9)
-    metres, decimetres = _model().eval(), _model(metric_output_unit=0.1).eval()
+    metres, decimetres = _model(metric_output_unit=1.0).eval(), _model(metric_output_unit=0.1).eval()
     a, b = metres(pts, cat, mask), decimetres(pts, cat, mask)  # same weights (same seed)
     for k in ("recon", "t_residual", "size_residual"):
         assert torch.allclose(b[k], 0.1 * a[k], atol=1e-12), k

@@ -24,7 +24,7 @@ net:
   res_fc_widths: [256, 128]
   res_dropout: 0.2
   num_head_points: 1000
-  metric_output_unit: 1.0   # metres per output unit of recon points and residuals (0.1: decimetres)
+  metric_output_unit: 0.1   # metres per output unit of recon points and residuals (decimetres; 1: metres)
   rot_coords: false         # true: rotation decoders also see the centred, RMS-normalised point coordinates
   support_max_backend: auto # 3DGC neighbour max: auto (compiled CPU kernel if it builds) | native | torch
 

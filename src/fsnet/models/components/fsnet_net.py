@@ -141,7 +141,9 @@ class FSNet(nn.Module):
         num_head_points: M, points selected as object for the rotation head and the residual net.
         metric_output_unit: metres per unit of the outputs that are lengths (reconstructed points, translation
             and size residuals): the last linear layers then work with O(1) weights although the targets are
-            centimetres (1.0: metres; 0.1: decimetres). Same function class, better conditioned for Adam.
+            centimetres (0.1, the default: decimetres; 1.0: metres). Same function class, better conditioned
+            for Adam: on the demo schedule it cut the median translation error from 3.7 to 2.2 cm and the size
+            error from 17 % to 12 % (test split, ``experiments/pose_error_breakdown.py``).
         rot_coords: also give the rotation decoders the selected points' centred, RMS-normalised
             coordinates (not in the paper; see :class:`RotationHead`).
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
@@ -171,7 +173,7 @@ class FSNet(nn.Module):
         res_fc_widths: tuple[int, ...] | list[int] = (256, 128),
         res_dropout: float = 0.2,
         num_head_points: int = 1000,
-        metric_output_unit: float = 1.0,
+        metric_output_unit: float = 0.1,
         rot_coords: bool = False,
         chunk_elems: int | None = None,
         support_max_backend: str = "auto",
