@@ -6,7 +6,7 @@ point before subsampling, and the heads run on the fully upsampled and concatena
 It uses the weights of a :class:`fsnet.models.components.fsnet_net.FSNet` and the same neighbour graphs and
 point choices, so both give the same numbers (``tests/models/test_fsnet_net.py`` checks outputs and
 gradients). The library's formulation runs its 3DGC neighbour max in the compiled CPU kernel
-(``support_max_backend=auto``, :mod:`fsnet.models.components.support_max_native`); ``fast (torch ops)``
+(``support_max_backend=auto``, :mod:`fsnet.models.components.gcn3d_native`); ``fast (torch ops)``
 is the same restructured network with that max in chunked torch ops (``support_max_backend=torch``), the
 fallback where no compiler is available. The benchmark measures, in one run: the machine's fp32 matmul
 rate, the network's FLOPs (``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1
@@ -31,7 +31,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
-from fsnet.models.components.support_max_native import native_kernel_error
+from fsnet.models.components.gcn3d_native import native_kernel_error
 from fsnet.utils.timing import matmul_rate, time_call
 
 # ------------------------------------------------------------------------------ straightforward network

@@ -17,7 +17,7 @@ Building blocks:
 Speed. The neighbour max of a graph conv touches ``k * S * C`` values per point, which the
 straightforward formulation materialises as (B, N, k, S*C) tensors (about 1.2 GB per tensor for the first
 layer at batch 32 x 1028 points) and keeps several of them for autograd. :func:`support_max` never does:
-on CPU it runs a fused kernel (:mod:`fsnet.models.components.support_max_native`: one running max of S*C
+on CPU it runs a fused kernel (:mod:`fsnet.models.components.gcn3d_native`: one running max of S*C
 values per point, vectorised, multi-threaded; the backward pass uses the saved arg-max neighbours); elsewhere,
 or where the kernel cannot be built, it computes the same numbers in torch ops on cache-sized chunks of
 points, visited along a Z-order curve (:func:`spatial_order`) so that the feature rows a chunk gathers are
@@ -40,11 +40,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fsnet.models.components.support_max_native import (
+from fsnet.models.components.gcn3d_native import (
     NativeSupportMax,
     native_applicable,
     native_kernel,
     native_kernel_error,
+    native_knn,
 )
 
 POOL_SAMPLING_MODES = ("random", "fps", "stride")
@@ -55,8 +56,8 @@ point), ``stride`` (every ``N // m``-th point in input order; free, deterministi
 subset whenever the input points come in random order)."""
 
 SUPPORT_MAX_BACKENDS = ("auto", "native", "torch")
-"""How :func:`support_max` computes: ``native`` (the fused CPU kernel of
-:mod:`fsnet.models.components.support_max_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
+"""How :func:`support_max` and :func:`knn` compute: ``native`` (the fused CPU kernels of
+:mod:`fsnet.models.components.gcn3d_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
 any device), ``auto`` (native where it applies and builds, else torch). All give the same numbers."""
 
 DEFAULT_CHUNK_ELEMS = 1 << 17
@@ -90,12 +91,15 @@ def squared_distances(a: Tensor, b: Tensor) -> Tensor:
     return torch.baddbmm(aa.unsqueeze(2), a, b.transpose(1, 2), alpha=-2.0).add_(bb.unsqueeze(1))
 
 
-def knn(points: Tensor, k: int) -> Tensor:
+def knn(points: Tensor, k: int, backend: str = "auto") -> Tensor:
     """Indices of the k nearest neighbours of every point, the point itself excluded.
 
     Args:
         points: (B, N, 3) any length unit, ideally centred.
         k: number of neighbours, 1 <= k <= N - 1.
+        backend: as :func:`support_max`'s: ``native`` (one pass per point keeping the k best; equal
+            distances keep the lower index first), ``torch`` (distance matrix by matmul and ``topk``), or
+            ``auto``. Neighbours at equal distance may come in another order.
 
     Returns:
         (B, N, k) long indices into N, nearest first.
@@ -104,6 +108,8 @@ def knn(points: Tensor, k: int) -> Tensor:
     n = points.shape[1]
     if not 1 <= k <= n - 1:
         raise ValueError(f"knn: expected 1 <= k <= N - 1 = {n - 1}, got k={k}")
+    if _use_native(backend, points):
+        return native_knn(points, k)
     d = squared_distances(points, points)
     # Exclude the point itself explicitly: rounding may leave its distance above a very close neighbour's.
     d.diagonal(dim1=1, dim2=2).fill_(float("inf"))
@@ -357,12 +363,12 @@ class _SupportMax(torch.autograd.Function):
 
 def _use_native(backend: str, *tensors: Tensor | None) -> bool:
     if backend not in SUPPORT_MAX_BACKENDS:
-        raise ValueError(f"support_max backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
+        raise ValueError(f"3DGC kernel backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
     if backend == "torch":
         return False
     if not native_applicable(*tensors):
         if backend == "native":
-            raise ValueError("support_max backend 'native' takes float32 CPU tensors only; use 'auto' or 'torch'")
+            raise ValueError("3DGC kernel backend 'native' takes float32 CPU tensors only; use 'auto' or 'torch'")
         return False
     if backend == "native":
         native_kernel()  # raises with the build error
@@ -757,7 +763,7 @@ class GCN3DEncoder(nn.Module):
             )
         self.widths, self.neighbors, self.pool_rate = widths, neighbors, pool_rate
         self.train_sampling, self.eval_sampling = train_sampling, eval_sampling
-        self.final_bn_relu = final_bn_relu
+        self.final_bn_relu, self.backend = final_bn_relu, backend
         self.levels = [0, 0, 1, 1, 2]
         self.surface = SurfaceConv(widths[0], supports, chunk_elems, backend)
         self.convs = nn.ModuleList(
@@ -807,7 +813,7 @@ class GCN3DEncoder(nn.Module):
             k = self._conv_k(n, lvl)
             if lvl < 2:  # the pooling after this level reuses the (sorted) neighbour list
                 k = min(max(k, self.pool.neighbors), n - 1)
-            nbr = knn(pts[lvl], k)
+            nbr = knn(pts[lvl], k, self.backend)
             neighbors.append(nbr)
             directions.append(neighbor_directions(pts[lvl], nbr))
         up = [None] + [nearest_index(pts[0], pts[lvl]) for lvl in (1, 2)]

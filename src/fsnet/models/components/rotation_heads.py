@@ -202,7 +202,10 @@ class RotationHead(nn.Module):
         hs = features.project(weights, index, biases)
         if self.coords:
             xyz = self.normalized_coords(centred)
-            hs = [h.baddbmm_(xyz, w[:, pd + nc :].t().expand(len(h), 3, -1)) for h, (w, _) in zip(hs, params)]
+            hs = [
+                h.baddbmm_(xyz, w[:, pd + nc :].t().expand(len(h), 3, -1))
+                for h, (w, _) in zip(hs, params, strict=True)
+            ]
         return self._outputs(
             {n: d.from_first(h) for (n, d), h in zip(self.decoders.items(), hs, strict=True)}
         )

@@ -9,7 +9,8 @@
 // (uint8) per (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
 // Rows are processed in parallel with ATen's intra-op pool (torch.set_num_threads applies).
 
-#include <torch/extension.h>
+#include "gcn3d_kernels.h"
+
 #include <ATen/Parallel.h>
 
 #include <algorithm>
@@ -170,9 +171,4 @@ std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::T
   });
   auto grad_kernel = need_kernel ? grad_kernel_parts.sum(0) : torch::Tensor();
   return {grad_kernel, grad_feats};
-}
-
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("forward", &support_max_forward, "3DGC neighbour max, forward (CPU)");
-  m.def("backward", &support_max_backward, "3DGC neighbour max, backward (CPU)");
 }

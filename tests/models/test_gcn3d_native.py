@@ -1,16 +1,17 @@
-"""The compiled CPU kernel of the 3DGC neighbour max: same values and gradients as the formula, the torch
-formulation and the whole network; threads; the backend switch and its fallback."""
+"""The compiled CPU kernels of the 3DGC layers: the neighbour max (same values and gradients as the formula,
+the torch formulation and the whole network; threads) and kNN (brute force); the backend switch and its
+fallback."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from fsnet.models.components import support_max_native
+from fsnet.models.components import gcn3d_native
 from fsnet.models.components.batchnorm_folding import linear_bn
 from fsnet.models.components.fsnet_net import FSNet
 from fsnet.models.components.gcn3d import gather_points, knn, neighbor_directions, support_max
-from fsnet.models.components.support_max_native import native_kernel_error
+from fsnet.models.components.gcn3d_native import native_kernel_error
 
 pytestmark = pytest.mark.skipif(
     native_kernel_error() is not None, reason=f"native kernel not buildable here: {native_kernel_error()}"
@@ -113,6 +114,30 @@ def test_network_outputs_and_gradients_equal_across_backends(train):
         assert torch.allclose(a, b, atol=2e-3 * max(1.0, b.abs().max().item())), (a - b).abs().max()
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_native_knn_matches_brute_force(threads):
+    g = torch.Generator().manual_seed(7)
+    pts = torch.randn(3, 70, 3, generator=g)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        got = knn(pts, 9, backend="native")
+    finally:
+        torch.set_num_threads(before)
+    d = torch.cdist(pts.double(), pts.double())
+    d.diagonal(dim1=1, dim2=2).fill_(float("inf"))
+    assert torch.equal(got, d.topk(9, dim=2, largest=False).indices)
+    assert torch.equal(got, knn(pts, 9, backend="torch"))
+
+
+def test_native_knn_ties_keep_the_lower_index_first():
+    # A 1D lattice: the neighbours at distance 1 are i - 1 and i + 1, in that order.
+    pts = torch.zeros(1, 6, 3)
+    pts[0, :, 0] = torch.arange(6.0)
+    got = knn(pts, 2, backend="native")[0]
+    assert got[2].tolist() == [1, 3] and got[0].tolist() == [1, 2]
+
+
 def test_backend_errors_and_fallback(monkeypatch):
     nbr, d, g = _graph(1, 20, 4, seed=4)
     kernel = torch.randn(3, 4, generator=g)
@@ -123,10 +148,12 @@ def test_backend_errors_and_fallback(monkeypatch):
     with pytest.raises(ValueError, match="backend"):
         FSNet.tiny(support_max_backend="gpu")
     want = support_max(d, kernel, nbr, 2, backend="torch")
-    monkeypatch.setattr(support_max_native, "_load", lambda: (None, "no C++ compiler"))
+    monkeypatch.setattr(gcn3d_native, "_load", lambda: (None, "no C++ compiler"))
     assert torch.allclose(support_max(d, kernel, nbr, 2, backend="auto"), want)  # falls back to torch ops
     with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
         support_max(d, kernel, nbr, 2, backend="native")
+    pts = torch.randn(1, 20, 3, generator=g)
+    assert torch.equal(knn(pts, 4, backend="auto"), knn(pts, 4, backend="torch"))
 
 
 def test_batchnorm_folding_equals_batchnorm_in_eval_only():

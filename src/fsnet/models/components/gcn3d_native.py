@@ -1,10 +1,11 @@
-"""The 3DGC neighbour max as one fused CPU kernel (``csrc/support_max.cpp``), compiled on first use.
+"""Fused CPU kernels of the 3DGC layers (``csrc/``), compiled on first use: the neighbour max and kNN.
 
 :func:`fsnet.models.components.gcn3d.support_max` computes ``sum_s max_j ReLU(<d_ij, k_s>) [* f_js]``. In
 torch ops that needs the (rows, k, S*C) neighbour tensor, or a loop over cache-sized chunks of it; the
 kernel keeps one running max of S*C values per point instead, in a vectorised loop over the neighbours, on
 ATen's intra-op threads. Training saves the arg-max neighbour (one byte per output value and support), so
-the backward pass reads S*C values per point instead of recomputing k*S*C.
+the backward pass reads S*C values per point instead of recomputing k*S*C. :func:`native_knn` replaces the
+(B, N, N) distance matrix and its ``topk`` by one pass per point that keeps the k best.
 
 The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
 into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
@@ -23,7 +24,9 @@ from types import ModuleType
 import torch
 from torch import Tensor
 
-SOURCE = Path(__file__).with_name("csrc") / "support_max.cpp"
+SOURCE_DIR = Path(__file__).with_name("csrc")
+SOURCES = ("support_max.cpp", "knn.cpp", "bindings.cpp")
+HEADERS = ("gcn3d_kernels.h",)
 
 _ARCH_FLAGS = {
     "AVX512": ["-mavx512f", "-mavx512bw", "-mavx512dq", "-mavx512vl", "-mfma", "-mavx2"],
@@ -47,10 +50,12 @@ def _load() -> tuple[ModuleType | None, str | None]:
         cpp_extension.verify_ninja_availability()
         capability = _cpu_capability()
         flags = _ARCH_FLAGS.get(capability, [])
-        digest = hashlib.sha1(SOURCE.read_bytes() + " ".join(flags).encode()).hexdigest()[:12]
+        text = b"".join((SOURCE_DIR / f).read_bytes() for f in (*SOURCES, *HEADERS))
+        digest = hashlib.sha1(text + " ".join(flags).encode()).hexdigest()[:12]
         module = cpp_extension.load(
-            name=f"fsnet_support_max_{capability.lower()}_{digest}",
-            sources=[str(SOURCE)],
+            name=f"fsnet_gcn3d_{capability.lower()}_{digest}",
+            sources=[str(SOURCE_DIR / f) for f in SOURCES],
+            extra_include_paths=[str(SOURCE_DIR)],
             extra_cflags=["-O3", "-fopenmp", *flags],
             extra_ldflags=["-fopenmp"],
             verbose=False,
@@ -76,13 +81,19 @@ def native_kernel() -> ModuleType:
     """The compiled extension; RuntimeError naming the reason when it cannot be built."""
     module, error = _load()
     if module is None:
-        raise RuntimeError(f"the native 3DGC kernel ({SOURCE}) could not be built: {error}")
+        raise RuntimeError(f"the native 3DGC kernels ({SOURCE_DIR}) could not be built: {error}")
     return module
 
 
 def native_applicable(*tensors: Tensor | None) -> bool:
     """Whether the kernel can take these tensors: float32 on the CPU."""
     return all(t is None or (t.device.type == "cpu" and t.dtype == torch.float32) for t in tensors)
+
+
+def native_knn(points: Tensor, k: int) -> Tensor:
+    """(B, N, k) long indices of the k nearest neighbours, self excluded, nearest first; (B, N, 3) float32
+    CPU points. Not differentiable (indices)."""
+    return native_kernel().knn(points.detach().contiguous(), int(k))
 
 
 class NativeSupportMax(torch.autograd.Function):
@@ -94,7 +105,7 @@ class NativeSupportMax(torch.autograd.Function):
         module = native_kernel()
         empty = dirs.new_empty(0, kernel.shape[1])
         save = ctx.needs_input_grad[1] or ctx.needs_input_grad[2]  # keep the arg-max only for a backward
-        out, argmax = module.forward(
+        out, argmax = module.support_max_forward(
             dirs.contiguous(),
             kernel.contiguous(),
             empty if feats is None else feats.contiguous(),
@@ -112,7 +123,7 @@ class NativeSupportMax(torch.autograd.Function):
         dirs, kernel, feats, neighbors, argmax = ctx.saved_tensors
         need_kernel = ctx.needs_input_grad[1]
         need_feats = feats is not None and ctx.needs_input_grad[2]
-        grad_kernel, grad_feats = native_kernel().backward(
+        grad_kernel, grad_feats = native_kernel().support_max_backward(
             grad_out.contiguous(),
             dirs.contiguous(),
             kernel.contiguous(),

@@ -1,0 +1,8 @@
+// Python module of the 3DGC CPU kernels, built by torch.utils.cpp_extension.load.
+#include "gcn3d_kernels.h"
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("support_max_forward", &support_max_forward, "3DGC neighbour max, forward (CPU)");
+  m.def("support_max_backward", &support_max_backward, "3DGC neighbour max, backward (CPU)");
+  m.def("knn", &knn_forward, "k nearest neighbours, self excluded, nearest first (CPU)");
+}

@@ -1,0 +1,16 @@
+// Declarations of the fused CPU kernels of the 3DGC layers (fsnet.models.components.gcn3d_native).
+#pragma once
+
+#include <torch/extension.h>
+
+#include <vector>
+
+std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor kernel, torch::Tensor feats,
+                                               torch::Tensor nbr, int64_t s, bool save_argmax);
+
+std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::Tensor dirs, torch::Tensor kernel,
+                                                torch::Tensor feats, torch::Tensor nbr, torch::Tensor argmax,
+                                                int64_t s, int64_t rows_per_object, bool need_kernel,
+                                                bool need_feats);
+
+torch::Tensor knn_forward(torch::Tensor points, int64_t k);
