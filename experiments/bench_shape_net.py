@@ -32,6 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
 from fsnet.models.components.gcn3d_native import native_kernel_error
+from fsnet.utils.allocator import retain_freed_memory
 from fsnet.utils.timing import matmul_rate, time_call
 
 # ------------------------------------------------------------------------------ straightforward network
@@ -225,6 +226,23 @@ def main(argv: list[str] | None = None) -> None:
             f"{train_flops / med / 1e9 / rate:4.0%} of the matmul rate"
         )
 
+    # Same fast forward once glibc keeps freed memory (fsnet-train's default, fsnet.utils.allocator): the
+    # batch-32 activations are larger than malloc's mmap threshold and page-fault afresh on every call.
+    applied = retain_freed_memory()
+    model.eval()
+    retained = {}
+    with torch.no_grad():
+        for batch in (1, args.batch):
+            pts, cat, _ = _inputs(batch, args.points, 3)
+            time_call(lambda p=pts, c=cat: model(p, c), 2)  # let the heap settle
+            med, best = (t / batch for t in time_call(lambda p=pts, c=cat: model(p, c), reps))
+            retained[batch] = med
+            print(
+                f"forward batch {batch:2d} fast, retained heap{'' if applied else ' (NOT applied)'}: "
+                f"{med * 1e3:7.1f} ms/object (min {best * 1e3:6.1f}), {flops_fast / med / 1e9 / rate:4.0%} of the "
+                f"matmul rate, {med / implied:5.2f}x the implied time"
+            )
+
     fwd_ratio = results[("straightforward", 1)] / results[("fast", 1)]
     fwd_big = results[("straightforward", args.batch)] / results[("fast", args.batch)]
     kernel_gain = results[("fast (torch ops)", args.batch)] / results[("fast", args.batch)]
@@ -243,7 +261,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{t_ref * b_fast / b_ref:.2f} s straightforward{scaled} = {step_ratio:.1f}x faster; forward "
         f"{results[('fast', 1)] * 1e3:.1f} ms/object at batch 1 = {results[('fast', 1)] / implied:.2f}x the "
         f"{implied * 1e3:.1f} ms its {flops_fast / 1e9:.2f} GFLOP imply at {rate:.0f} GFLOP/s "
-        f"({args.threads} threads, medians)"
+        f"({args.threads} threads, medians); with the retained heap {retained[1] / implied:.2f}x at batch 1, "
+        f"{retained[args.batch] / implied:.2f}x at batch {args.batch} (target 1.5x)"
     )
 
 

@@ -54,6 +54,10 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     import lightning as L
     from hydra.utils import instantiate
 
+    if cfg.get("retain_freed_memory", False):
+        from fsnet.utils.allocator import retain_freed_memory
+
+        retain_freed_memory()
     L.seed_everything(cfg.seed, workers=True)
     ensure_data(cfg)
     datamodule = instantiate(cfg.data, _convert_="all")  # plain containers: checkpoints load weights_only

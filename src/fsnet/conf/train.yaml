@@ -20,4 +20,5 @@ test: true                  # evaluate the best (else last) checkpoint on the te
 ckpt_path: null             # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
 generate_data: true         # generate the synthetic default with fsnet-synth's config when data.root is missing
 synth_preset: demo          # preset of conf/preset/ used for that generation
+retain_freed_memory: true   # glibc malloc keeps freed memory: large tensors stop page-faulting (fsnet.utils.allocator)
 synth_overrides: []         # further fsnet-synth overrides for it, e.g. [train_frames=100, workers=2]
