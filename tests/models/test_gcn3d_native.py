@@ -10,20 +10,12 @@ import torch
 from fsnet.models.components import gcn3d_native
 from fsnet.models.components.batchnorm_folding import linear_bn
 from fsnet.models.components.fsnet_net import FSNet
-from fsnet.models.components.gcn3d import gather_points, knn, neighbor_directions, support_max
+from fsnet.models.components.gcn3d import knn, neighbor_directions, support_max
 from fsnet.models.components.gcn3d_native import native_kernel_error
 
 pytestmark = pytest.mark.skipif(
     native_kernel_error() is not None, reason=f"native kernel not buildable here: {native_kernel_error()}"
 )
-
-
-def naive_support_max(d, kernel, nbr, s, feats=None):
-    b, n, k, _ = d.shape
-    theta = torch.relu(d @ kernel)
-    if feats is not None:
-        theta = theta * gather_points(feats, nbr)
-    return theta.view(b, n, k, s, -1).max(dim=2)[0].sum(dim=2)
 
 
 def _graph(b, n, k, seed):
@@ -35,7 +27,8 @@ def _graph(b, n, k, seed):
 
 @pytest.mark.parametrize("with_features", [False, True])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_native_matches_the_formula_values_and_grads(with_features, threads):
+def test_native_matches_the_float64_torch_formulation_values_and_grads(with_features, threads):
+    # The float64 torch formulation is checked against the formula itself in test_gcn3d.py.
     b, n, k, s, c = 3, 50, 6, 3, 7
     nbr, d, g = _graph(b, n, k, seed=1)
     kernel = torch.nn.functional.normalize(torch.randn(3, s * c, generator=g), dim=0).requires_grad_()
@@ -45,13 +38,17 @@ def test_native_matches_the_formula_values_and_grads(with_features, threads):
     torch.set_num_threads(threads)
     try:
         got = support_max(d, kernel, nbr, s, feats, backend="native")
-        want = naive_support_max(d, kernel, nbr, s, feats)
-        assert torch.allclose(got, want, atol=1e-6)
+        ref_inputs = [t.detach().double().requires_grad_() for t in inputs]
+        want = support_max(d.double(), ref_inputs[0], nbr, s, ref_inputs[1] if with_features else None,
+                           backend="torch")  # fmt: skip
+        assert torch.allclose(got.double(), want, atol=1e-5)
         grad_out = torch.randn(got.shape, generator=g)
         for a, w in zip(
-            torch.autograd.grad(got, inputs, grad_out), torch.autograd.grad(want, inputs, grad_out), strict=True
+            torch.autograd.grad(got, inputs, grad_out),
+            torch.autograd.grad(want, ref_inputs, grad_out.double()),
+            strict=True,
         ):
-            assert torch.allclose(a, w, atol=1e-5), (a - w).abs().max()
+            assert torch.allclose(a.double(), w, atol=1e-5), (a - w).abs().max()
     finally:
         torch.set_num_threads(before)
 
