@@ -6,8 +6,8 @@ point before subsampling, and the heads run on the fully upsampled and concatena
 It uses the weights of a :class:`fsnet.models.components.fsnet_net.FSNet` and the same neighbour graphs and
 point choices, so both give the same numbers (``tests/models/test_fsnet_net.py`` checks outputs and
 gradients). The library's formulation runs its 3DGC neighbour max in the compiled CPU kernel
-(``support_max_backend=auto``, :mod:`fsnet.models.components.gcn3d_native`); ``fast (torch ops)``
-is the same restructured network with that max in chunked torch ops (``support_max_backend=torch``), the
+(``kernel_backend=auto``, :mod:`fsnet.models.components.gcn3d_native`); ``fast (torch ops)``
+is the same restructured network with that max in chunked torch ops (``kernel_backend=torch``), the
 fallback where no compiler is available. The benchmark measures, in one run: the machine's fp32 matmul
 rate, the network's FLOPs (``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1
 and 32 and a training step (forward + backward + Adam) at batch 32 for the formulations, and prints the
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
 
     rate = matmul_rate(repeats=reps + 2)
     model = FSNet()
-    torch_ops = FSNet(support_max_backend="torch")
+    torch_ops = FSNet(kernel_backend="torch")
     torch_ops.load_state_dict(model.state_dict())
     kernel_error = native_kernel_error()
     print(f"native 3DGC kernel: {'built' if kernel_error is None else 'NOT available: ' + kernel_error}")

@@ -83,7 +83,7 @@ def test_native_ties_give_the_same_kernel_gradient_and_feature_total():
 
 def _tiny(backend):
     torch.manual_seed(0)
-    model = FSNet.tiny(support_max_backend=backend)
+    model = FSNet.tiny(kernel_backend=backend)
     for m in model.modules():
         if isinstance(m, torch.nn.BatchNorm1d):
             m.running_mean.uniform_(-0.2, 0.2)
@@ -143,7 +143,7 @@ def test_backend_errors_and_fallback(monkeypatch):
     with pytest.raises(ValueError, match="float32 CPU"):
         support_max(d.double(), kernel.double(), nbr, 2, backend="native")
     with pytest.raises(ValueError, match="backend"):
-        FSNet.tiny(support_max_backend="gpu")
+        FSNet.tiny(kernel_backend="gpu")
     want = support_max(d, kernel, nbr, 2, backend="torch")
     monkeypatch.setattr(gcn3d_native, "_load", lambda: (None, "no C++ compiler"))
     assert torch.allclose(support_max(d, kernel, nbr, 2, backend="auto"), want)  # falls back to torch ops

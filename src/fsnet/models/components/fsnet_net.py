@@ -147,9 +147,9 @@ class FSNet(nn.Module):
         rot_coords: also give the rotation decoders the selected points' centred, RMS-normalised
             coordinates (not in the paper; see :class:`RotationHead`).
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
-        support_max_backend: how the 3DGC neighbour max runs (speed only): ``auto`` (the compiled CPU
-            kernel where it builds, else torch ops), ``native``, ``torch``; see
-            :data:`fsnet.models.components.gcn3d.SUPPORT_MAX_BACKENDS`.
+        kernel_backend: how the 3DGC neighbour max and kNN run (speed only): ``auto`` (the compiled CPU
+            kernels where they build, else torch ops), ``native``, ``torch``; see
+            :data:`fsnet.models.components.gcn3d.KERNEL_BACKENDS`.
     """
 
     def __init__(
@@ -176,7 +176,7 @@ class FSNet(nn.Module):
         metric_output_unit: float = 0.1,
         rot_coords: bool = False,
         chunk_elems: int | None = None,
-        support_max_backend: str = "auto",
+        kernel_backend: str = "auto",
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -190,7 +190,7 @@ class FSNet(nn.Module):
         if encoder == "3dgc":
             self.encoder = GCN3DEncoder(
                 encoder_widths, supports, neighbors, pool_rate, pool_neighbors,
-                train_pool_sampling, eval_pool_sampling, final_bn_relu, chunk_elems, support_max_backend,
+                train_pool_sampling, eval_pool_sampling, final_bn_relu, chunk_elems, kernel_backend,
             )  # fmt: skip
         else:
             self.encoder = PointNetEncoder(encoder_widths)

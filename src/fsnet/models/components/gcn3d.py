@@ -55,7 +55,7 @@ farthest from the centroid, which makes it independent of the point order; in tr
 point), ``stride`` (every ``N // m``-th point in input order; free, deterministic, and a uniformly random
 subset whenever the input points come in random order)."""
 
-SUPPORT_MAX_BACKENDS = ("auto", "native", "torch")
+KERNEL_BACKENDS = ("auto", "native", "torch")
 """How :func:`support_max` and :func:`knn` compute: ``native`` (the fused CPU kernels of
 :mod:`fsnet.models.components.gcn3d_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
 any device), ``auto`` (native where it applies and builds, else torch). All give the same numbers."""
@@ -362,8 +362,8 @@ class _SupportMax(torch.autograd.Function):
 
 
 def _use_native(backend: str, *tensors: Tensor | None) -> bool:
-    if backend not in SUPPORT_MAX_BACKENDS:
-        raise ValueError(f"3DGC kernel backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
+    if backend not in KERNEL_BACKENDS:
+        raise ValueError(f"3DGC kernel backend: expected one of {KERNEL_BACKENDS}, got {backend!r}")
     if backend == "torch":
         return False
     if not native_applicable(*tensors):
@@ -402,7 +402,7 @@ def support_max(
             (:func:`spatial_order`) keeps the gathered feature rows of a chunk in cache. Speed only.
         chunk_elems: values of the neighbour tensor processed at a time (default
             :data:`DEFAULT_CHUNK_ELEMS`). Speed only, ``torch`` backend only.
-        backend: one of :data:`SUPPORT_MAX_BACKENDS`. Speed only.
+        backend: one of :data:`KERNEL_BACKENDS`. Speed only.
 
     Returns:
         (B, N, C).
@@ -747,8 +747,8 @@ class GCN3DEncoder(nn.Module):
     ):
         super().__init__()
         widths = tuple(int(w) for w in widths)
-        if backend not in SUPPORT_MAX_BACKENDS:
-            raise ValueError(f"GCN3DEncoder backend: expected one of {SUPPORT_MAX_BACKENDS}, got {backend!r}")
+        if backend not in KERNEL_BACKENDS:
+            raise ValueError(f"GCN3DEncoder backend: expected one of {KERNEL_BACKENDS}, got {backend!r}")
         if len(widths) != 5 or min(widths) < 1:
             raise ValueError(f"GCN3DEncoder: expected 5 positive widths, got {widths}")
         if train_sampling not in POOL_SAMPLING_MODES:
