@@ -361,9 +361,14 @@ class _SupportMax(torch.autograd.Function):
         return None, grad_kernel, grad_feats, None, None, None
 
 
-def _use_native(backend: str, *tensors: Tensor | None) -> bool:
+def check_backend(backend: str) -> None:
+    """ValueError unless ``backend`` is one of :data:`KERNEL_BACKENDS`."""
     if backend not in KERNEL_BACKENDS:
         raise ValueError(f"3DGC kernel backend: expected one of {KERNEL_BACKENDS}, got {backend!r}")
+
+
+def _use_native(backend: str, *tensors: Tensor | None) -> bool:
+    check_backend(backend)
     if backend == "torch":
         return False
     if not native_applicable(*tensors):
@@ -747,8 +752,7 @@ class GCN3DEncoder(nn.Module):
     ):
         super().__init__()
         widths = tuple(int(w) for w in widths)
-        if backend not in KERNEL_BACKENDS:
-            raise ValueError(f"GCN3DEncoder backend: expected one of {KERNEL_BACKENDS}, got {backend!r}")
+        check_backend(backend)  # at construction, not at the first forward
         if len(widths) != 5 or min(widths) < 1:
             raise ValueError(f"GCN3DEncoder: expected 5 positive widths, got {widths}")
         if train_sampling not in POOL_SAMPLING_MODES:
