@@ -55,6 +55,23 @@ def _composer(overrides, root: Path, tmp_path: Path):
     return _make
 
 
+def train_and_read_tensorboard(overrides: list[str], out: Path) -> dict[str, list[str]]:
+    """Train ``conf/train.yaml`` with ``overrides`` (which must keep the TensorBoard logger), outputs in
+    ``out / "run"``; returns the tags of the one event file written there (``images``, ``scalars``, ...)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from fsnet.cli.train import train
+
+    cfg = compose_config("train", overrides)
+    OmegaConf.update(cfg, "paths.output_dir", str(out / "run"), force_add=True)
+    GlobalHydra.instance().clear()
+    train(cfg)
+    (events,) = (out / "run").rglob("events.out.tfevents.*")
+    accumulator = EventAccumulator(str(events))
+    accumulator.Reload()
+    return accumulator.Tags()
+
+
 @pytest.fixture()
 def make_cfg(tiny_root, tmp_path):
     """Compose ``conf/train.yaml`` for a tiny pose run; clears Hydra's global state afterwards."""

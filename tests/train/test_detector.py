@@ -88,19 +88,14 @@ def test_two_process_ddp_gathers_every_test_frames_detections(detector_cfg, tmp_
 
 
 def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
-    from conftest import detector_overrides
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from conftest import detector_overrides, train_and_read_tensorboard
 
     overrides = [o for o in detector_overrides(tiny_root, tmp_path) if o != "~logger.tensorboard"]
-    cfg = compose_config("train", [*overrides, "+experiment=detector_tiny", "trainer.max_epochs=1",
-                                   "trainer.limit_train_batches=1", "trainer.num_sanity_val_steps=0", "test=false",
-                                   "callbacks.detection_images.min_score=0.0",
-                                   "callbacks.model_checkpoint.monitor=null"])
-    OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
-    GlobalHydra.instance().clear()
-    train(cfg)
-    (events,) = (tmp_path / "run").rglob("events.out.tfevents.*")
-    accumulator = EventAccumulator(str(events))
-    accumulator.Reload()
-    assert "val/detections" in accumulator.Tags()["images"]
-    assert "val/map_50" in accumulator.Tags()["scalars"]
+    tags = train_and_read_tensorboard(
+        [*overrides, "+experiment=detector_tiny", "trainer.max_epochs=1", "trainer.limit_train_batches=1",
+         "trainer.num_sanity_val_steps=0", "test=false", "callbacks.detection_images.min_score=0.0",
+         "callbacks.model_checkpoint.monitor=null"],
+        tmp_path,
+    )  # fmt: skip
+    assert "val/detections" in tags["images"]
+    assert "val/map_50" in tags["scalars"]

@@ -147,19 +147,13 @@ def test_train_generates_missing_synthetic_data_and_says_so(tmp_path: Path):
 
 
 def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
-    from conftest import tiny_overrides
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from conftest import tiny_overrides, train_and_read_tensorboard
 
     kept = {"~logger.tensorboard", "~callbacks.pose_images"}
     overrides = [o for o in tiny_overrides(tiny_root, tmp_path) if o not in kept]
-    cfg = compose_config("train", [*overrides, "+experiment=med5", "trainer.max_epochs=1",
-                                   "trainer.limit_train_batches=2", "trainer.num_sanity_val_steps=0", "test=false"])
-    OmegaConf.update(cfg, "paths.output_dir", str(tmp_path / "run"), force_add=True)
-    GlobalHydra.instance().clear()
-    train(cfg)
-    (events,) = (tmp_path / "run").rglob("events.out.tfevents.*")
-    accumulator = EventAccumulator(str(events))
-    accumulator.Reload()
-    assert "val/boxes" in accumulator.Tags()["images"]
+    tags = train_and_read_tensorboard(
+        [*overrides, "+experiment=med5", "trainer.max_epochs=1", "trainer.limit_train_batches=2",
+         "trainer.num_sanity_val_steps=0", "test=false"],
+        tmp_path,
+    )  # fmt: skip
+    assert "val/boxes" in tags["images"]
