@@ -21,11 +21,10 @@ import argparse
 import torch
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
-from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.yolo_postprocess import postprocess
 from fsnet.utils.config import compose_config
-from fsnet.utils.timing import matmul_rate, time_call
+from fsnet.utils.timing import count_flops, matmul_rate, time_call
 
 VARIANTS: tuple[str, ...] = ("yolov3_tiny", "yolov3")
 
@@ -58,10 +57,7 @@ def main(argv: list[str] | None = None) -> None:
         image = torch.rand(1, 3, h, w)
         fused = net.fused_for_inference()
         with torch.no_grad():
-            counter = FlopCounterMode(display=False)
-            with counter:
-                net(image)
-            gflop = counter.get_total_flops() / 1e9
+            gflop = count_flops(lambda net=net, image=image: net(image)) / 1e9
             plain = time_call(lambda net=net, image=image: net(image), args.repeats)[0]
             forward = time_call(lambda fused=fused, image=image: fused(image), args.repeats)[0]
             outputs = fused(image)
