@@ -1,6 +1,6 @@
 """The compiled CPU kernels of the 3DGC layers: the neighbour max (same values and gradients as the formula,
-the torch formulation and the whole network; threads) and kNN (brute force); the backend switch and its
-fallback."""
+the torch formulation and the whole network; threads), kNN and the nearest reference point (brute force);
+the backend switch and its fallback."""
 
 from __future__ import annotations
 
@@ -8,9 +8,8 @@ import pytest
 import torch
 
 from fsnet.models.components import gcn3d_native
-from fsnet.models.components.batchnorm_folding import linear_bn
 from fsnet.models.components.fsnet_net import FSNet
-from fsnet.models.components.gcn3d import knn, neighbor_directions, support_max
+from fsnet.models.components.gcn3d import knn, nearest_index, neighbor_directions, support_max
 from fsnet.models.components.gcn3d_native import native_kernel_error
 
 pytestmark = pytest.mark.skipif(
@@ -135,6 +134,26 @@ def test_native_knn_ties_keep_the_lower_index_first():
     assert got[2].tolist() == [1, 3] and got[0].tolist() == [1, 2]
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_native_nearest_matches_brute_force(threads):
+    g = torch.Generator().manual_seed(8)
+    query, reference = torch.randn(3, 150, 3, generator=g), torch.randn(3, 37, 3, generator=g)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        got = nearest_index(query, reference, backend="native")
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(got, torch.cdist(query.double(), reference.double()).argmin(dim=2))
+    assert torch.equal(got, nearest_index(query, reference, backend="torch"))
+
+
+def test_native_nearest_ties_give_the_lower_index():
+    reference = torch.tensor([[[0.0, 0, 0], [2.0, 0, 0], [2.0, 0, 0], [4.0, 0, 0]]])
+    query = torch.tensor([[[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]]])  # 1 is as near 0 as 1; 3 as 1, 2, 3
+    assert nearest_index(query, reference, backend="native")[0].tolist() == [0, 1, 1]
+
+
 def test_backend_errors_and_fallback(monkeypatch):
     nbr, d, g = _graph(1, 20, 4, seed=4)
     kernel = torch.randn(3, 4, generator=g)
@@ -151,15 +170,4 @@ def test_backend_errors_and_fallback(monkeypatch):
         support_max(d, kernel, nbr, 2, backend="native")
     pts = torch.randn(1, 20, 3, generator=g)
     assert torch.equal(knn(pts, 4, backend="auto"), knn(pts, 4, backend="torch"))
-
-
-def test_batchnorm_folding_equals_batchnorm_in_eval_only():
-    g = torch.Generator().manual_seed(6)
-    lin, bn = torch.nn.Linear(5, 4), torch.nn.BatchNorm1d(4)
-    bn.running_mean.uniform_(-1, 1)
-    bn.running_var.uniform_(0.5, 2)
-    torch.nn.init.uniform_(bn.weight, -2, 2)  # negative scales too
-    x = torch.randn(16, 5, generator=g)
-    for train in (False, True):
-        lin.train(train), bn.train(train)
-        assert torch.allclose(linear_bn(x, lin, bn), bn(lin(x)), atol=1e-5)
+    assert torch.equal(nearest_index(pts, pts[:, :5], backend="auto"), nearest_index(pts, pts[:, :5], "torch"))

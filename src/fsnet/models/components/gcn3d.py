@@ -46,6 +46,7 @@ from fsnet.models.components.gcn3d_native import (
     native_kernel,
     native_kernel_error,
     native_knn,
+    native_nearest,
 )
 
 POOL_SAMPLING_MODES = ("random", "fps", "stride")
@@ -156,16 +157,20 @@ def neighbor_directions(points: Tensor, neighbors: Tensor) -> Tensor:
     return unit_vectors(gather_points(points, neighbors) - points.unsqueeze(2))
 
 
-def nearest_index(query: Tensor, reference: Tensor) -> Tensor:
+def nearest_index(query: Tensor, reference: Tensor, backend: str = "auto") -> Tensor:
     """Index of the nearest reference point of every query point (for nearest upsampling).
 
     Args:
         query: (B, N, 3).
         reference: (B, M, 3), same frame.
+        backend: as :func:`knn`'s: ``native`` (exact differences, one pass per query point), ``torch``
+            (distance matrix by matmul and ``argmin``) or ``auto``. Equal distances give the lower index.
 
     Returns:
         (B, N) long indices into M.
     """
+    if _use_native(backend, query, reference):
+        return native_nearest(query, reference)
     return squared_distances(query, reference).argmin(dim=2)
 
 
@@ -672,10 +677,6 @@ class PointFeatures:
         bias_rows = (torch.arange(b, device=self.features[0].device) + offset).repeat_interleave(m)
         outs = []
         for w, bias in zip(weights, biases, strict=True):
-            out = None
-            for (x, col, _), rows in zip(direct, direct_rows, strict=True):
-                z = torch.matmul(rows, w[:, col : col + x.shape[-1]].t())
-                out = z if out is None else out + z
             table = [
                 torch.matmul(x, w[:, col : col + x.shape[-1]].t()).reshape(-1, w.shape[0])
                 for x, col, _ in tabled
@@ -684,12 +685,16 @@ class PointFeatures:
             if bias is not None and table:
                 table.append(bias)
                 cols.append(bias_rows)
+            # The gathered sum (or the bias) first; the direct levels' matmuls then accumulate into it
+            # (addmm_: the GEMM adds to its output), which saves a pass over the (B * M, C_out) result.
             if table:
-                g = F.embedding_bag(torch.stack(cols, dim=1), torch.cat(table), mode="sum").view(b, m, -1)
-                out = g if out is None else out.add_(g)
-            elif bias is not None:
-                out = out.add_(bias.unsqueeze(1))
-            outs.append(out)
+                out = F.embedding_bag(torch.stack(cols, dim=1), torch.cat(table), mode="sum")
+            else:
+                out = None if bias is None else bias.repeat_interleave(m, dim=0)
+            for (x, col, _), rows in zip(direct, direct_rows, strict=True):
+                rows, w_t = rows.reshape(-1, x.shape[-1]), w[:, col : col + x.shape[-1]].t()
+                out = rows @ w_t if out is None else out.addmm_(rows, w_t)
+            outs.append(out.view(b, m, -1))
         return outs[0] if single else outs
 
     def up_index_size(self) -> int:
@@ -820,7 +825,7 @@ class GCN3DEncoder(nn.Module):
             nbr = knn(pts[lvl], k, self.backend)
             neighbors.append(nbr)
             directions.append(neighbor_directions(pts[lvl], nbr))
-        up = [None] + [nearest_index(pts[0], pts[lvl]) for lvl in (1, 2)]
+        up = [None] + [nearest_index(pts[0], pts[lvl], self.backend) for lvl in (1, 2)]
         return Topology(pts, neighbors, directions, keep, up, [spatial_order(p) for p in pts])
 
     def conv_graph(self, topo: Topology, lvl: int) -> tuple[Tensor, Tensor]:

@@ -96,6 +96,12 @@ def native_knn(points: Tensor, k: int) -> Tensor:
     return native_kernel().knn(points.detach().contiguous(), int(k))
 
 
+def native_nearest(query: Tensor, reference: Tensor) -> Tensor:
+    """(B, N) long index of the nearest of the (B, M, 3) reference points for every (B, N, 3) query point
+    (float32 CPU; the first of equal distances). Not differentiable (indices)."""
+    return native_kernel().nearest(query.detach().contiguous(), reference.detach().contiguous())
+
+
 class NativeSupportMax(torch.autograd.Function):
     """Autograd wrapper of the kernel. Inputs are flattened over the batch (rows R = B * N, ``neighbors``
     are global row indices within each row's own object); no gradient for the directions."""

@@ -5,4 +5,5 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("support_max_forward", &support_max_forward, "3DGC neighbour max, forward (CPU)");
   m.def("support_max_backward", &support_max_backward, "3DGC neighbour max, backward (CPU)");
   m.def("knn", &knn_forward, "k nearest neighbours, self excluded, nearest first (CPU)");
+  m.def("nearest", &nearest_forward, "index of the nearest reference point of each query point (CPU)");
 }

@@ -14,3 +14,5 @@ std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::T
                                                 bool need_feats);
 
 torch::Tensor knn_forward(torch::Tensor points, int64_t k);
+
+torch::Tensor nearest_forward(torch::Tensor query, torch::Tensor reference);

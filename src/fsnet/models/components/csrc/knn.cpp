@@ -1,5 +1,6 @@
 // k nearest neighbours of every point of a batch of clouds, the point itself excluded, nearest first
-// (fsnet.models.components.gcn3d.knn). Per point: all N squared distances in one vectorised pass (exact
+// (fsnet.models.components.gcn3d.knn), and the nearest reference point of every query point
+// (fsnet.models.components.gcn3d.nearest_index, for nearest upsampling). Per point: all N squared distances in one vectorised pass (exact
 // differences, no |a|^2 + |b|^2 - 2ab cancellation), then one scan that keeps the k best in a sorted list;
 // equal distances keep the lower index first. Points are processed in parallel on ATen's intra-op pool.
 
@@ -46,6 +47,40 @@ torch::Tensor knn_forward(torch::Tensor points, int64_t k) {
       }
       int64_t* row = o + r * k;
       for (int64_t q = 0; q < k; ++q) row[q] = which[q];
+    }
+  });
+  return out;
+}
+
+torch::Tensor nearest_forward(torch::Tensor query, torch::Tensor reference) {
+  TORCH_CHECK(query.dim() == 3 && query.size(2) == 3, "nearest: query must be (B, N, 3)");
+  TORCH_CHECK(reference.dim() == 3 && reference.size(2) == 3 && reference.size(0) == query.size(0),
+              "nearest: reference must be (B, M, 3) with the query's B");
+  TORCH_CHECK(query.scalar_type() == torch::kFloat && reference.scalar_type() == torch::kFloat &&
+                  query.is_contiguous() && reference.is_contiguous(),
+              "nearest: contiguous float32 points");
+  const int64_t n = query.size(1), m = reference.size(1);
+  TORCH_CHECK(m >= 1, "nearest: expected at least one reference point");
+  auto out = torch::empty({query.size(0), n}, query.options().dtype(torch::kLong));
+  const float* q = query.data_ptr<float>();
+  const float* ref = reference.data_ptr<float>();
+  int64_t* o = out.data_ptr<int64_t>();
+  at::parallel_for(0, query.size(0) * n, 64, [&](int64_t begin, int64_t end) {
+    std::vector<float> dist(m);
+    for (int64_t r = begin; r < end; ++r) {
+      const float* cloud = ref + (r / n) * m * 3;
+      const float x = q[3 * r], y = q[3 * r + 1], z = q[3 * r + 2];
+      float* d = dist.data();
+#pragma omp simd
+      for (int64_t j = 0; j < m; ++j) {
+        const float dx = cloud[3 * j] - x, dy = cloud[3 * j + 1] - y, dz = cloud[3 * j + 2] - z;
+        d[j] = dx * dx + dy * dy + dz * dz;
+      }
+      int64_t which = 0;  // the first of equal minima, as torch.argmin
+      for (int64_t j = 1; j < m; ++j) {
+        if (d[j] < d[which]) which = j;
+      }
+      o[r] = which;
     }
   });
   return out;
