@@ -8,10 +8,12 @@ point choices, so both give the same numbers (``tests/models/test_fsnet_net.py``
 gradients). The library's formulation runs its 3DGC neighbour max in the compiled CPU kernel
 (``kernel_backend=auto``, :mod:`fsnet.models.components.gcn3d_native`); ``fast (torch ops)``
 is the same restructured network with that max in chunked torch ops (``kernel_backend=torch``), the
-fallback where no compiler is available. The benchmark measures, in one run: the machine's fp32 matmul
-rate, the network's FLOPs (``torch.utils.flop_counter``, matmuls only), forward time per object at batch 1
-and 32 and a training step (forward + backward + Adam) at batch 32 for the formulations, and prints the
-headline last.
+fallback where no compiler is available; the ``deployment form`` is
+:meth:`~fsnet.models.components.fsnet_net.FSNet.fused_for_inference` (head BatchNorms folded once). The
+benchmark measures, in one run: the machine's fp32 matmul rate (at the start and at the end; the ratios use
+the faster), the network's FLOPs (:func:`fsnet.utils.timing.count_flops`, matrix products only), forward
+time per object at batch 1 and 32 and a training step (forward + backward + Adam) at batch 32 for the
+formulations, and prints the headline last.
 
 Usage::
 
@@ -22,18 +24,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-from torch.utils.flop_counter import FlopCounterMode
 
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
 from fsnet.models.components.gcn3d_native import native_kernel_error
 from fsnet.utils.allocator import retain_freed_memory
-from fsnet.utils.timing import matmul_rate, time_call
+from fsnet.utils.timing import count_flops, matmul_rate, time_call
 
 # ------------------------------------------------------------------------------ straightforward network
 
@@ -131,13 +131,6 @@ def _loss(out: dict[str, Tensor]) -> Tensor:
     return sum(terms)
 
 
-def _count_flops(fn: Callable[[], object]) -> int:
-    counter = FlopCounterMode(display=False)
-    with counter:
-        fn()
-    return counter.get_total_flops()
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -176,8 +169,8 @@ def main(argv: list[str] | None = None) -> None:
     # FLOPs per object (forward, eval).
     pts1, cat1, _ = _inputs(1, args.points, 2)
     with torch.no_grad():
-        flops_fast = _count_flops(lambda: model(pts1, cat1))
-        flops_ref = _count_flops(lambda: straightforward_forward(model, pts1, cat1))
+        flops_fast = count_flops(lambda: model(pts1, cat1))
+        flops_ref = count_flops(lambda: straightforward_forward(model, pts1, cat1))
     print(
         f"forward FLOPs per object (matmuls): fast {flops_fast / 1e9:.2f} G, "
         f"straightforward {flops_ref / 1e9:.2f} G"
@@ -216,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
             _loss(fwd(pts, cat, mask)).backward()
             opt.step()
 
-        train_flops = _count_flops(step)
+        train_flops = count_flops(step)
         med, best = time_call(step, max(1, reps - 1) if name == "straightforward" else reps)
         steps[name] = (med, batch)
         print(
@@ -227,21 +220,32 @@ def main(argv: list[str] | None = None) -> None:
         )
 
     # Same fast forward once glibc keeps freed memory (fsnet-train's default, fsnet.utils.allocator): the
-    # batch-32 activations are larger than malloc's mmap threshold and page-fault afresh on every call.
+    # batch-32 activations are larger than malloc's mmap threshold and page-fault afresh on every call. The
+    # deployment form (FSNet.fused_for_inference: head BatchNorms folded once) drops the per-call fold.
     applied = retain_freed_memory()
     model.eval()
+    deployed = model.fused_for_inference()
     retained = {}
     with torch.no_grad():
         for batch in (1, args.batch):
             pts, cat, _ = _inputs(batch, args.points, 3)
-            time_call(lambda p=pts, c=cat: model(p, c), 2)  # let the heap settle
-            med, best = (t / batch for t in time_call(lambda p=pts, c=cat: model(p, c), reps))
-            retained[batch] = med
-            print(
-                f"forward batch {batch:2d} fast, retained heap{'' if applied else ' (NOT applied)'}: "
-                f"{med * 1e3:7.1f} ms/object (min {best * 1e3:6.1f}), {flops_fast / med / 1e9 / rate:4.0%} of the "
-                f"matmul rate, {med / implied:5.2f}x the implied time"
-            )
+            for name, net in (("fast", model), ("deployment form", deployed)):
+                time_call(lambda net=net, p=pts, c=cat: net(p, c), 2)  # let the heap settle
+                med, best = (t / batch for t in time_call(lambda net=net, p=pts, c=cat: net(p, c), reps))
+                retained[(name, batch)] = med
+                print(
+                    f"forward batch {batch:2d} {name}, retained heap{'' if applied else ' (NOT applied)'}: "
+                    f"{med * 1e3:7.1f} ms/object (min {best * 1e3:6.1f}), {flops_fast / med / 1e9 / rate:4.0%} "
+                    f"of the matmul rate, {med / implied:5.2f}x the implied time"
+                )
+    # The machine's matmul rate drifts (190-290 GFLOP/s seen): measure it again and judge every ratio by
+    # the faster of the two measurements, which can only make the ratios worse.
+    rate_end = matmul_rate(repeats=reps + 2)
+    print(f"fp32 matmul rate again at the end: {rate_end:.0f} GFLOP/s")
+    if rate_end > rate:
+        scale = rate_end / rate
+        rate, implied = rate_end, implied / scale
+        print(f"ratios below use {rate:.0f} GFLOP/s (those above used the first measurement: x{scale:.2f})")
 
     fwd_ratio = results[("straightforward", 1)] / results[("fast", 1)]
     fwd_big = results[("straightforward", args.batch)] / results[("fast", args.batch)]
@@ -261,10 +265,10 @@ def main(argv: list[str] | None = None) -> None:
         f"{t_ref * b_fast / b_ref:.2f} s straightforward{scaled} = {step_ratio:.1f}x faster; forward "
         f"{results[('fast', 1)] * 1e3:.1f} ms/object at batch 1 = {results[('fast', 1)] / implied:.2f}x the "
         f"{implied * 1e3:.1f} ms its {flops_fast / 1e9:.2f} GFLOP imply at {rate:.0f} GFLOP/s "
-        f"({args.threads} threads, medians); with the retained heap {retained[1] / implied:.2f}x at batch 1, "
-        f"{retained[args.batch] / implied:.2f}x at batch {args.batch} (target 1.5x)"
+        f"({args.threads} threads, medians); deployment form with the retained heap "
+        f"{retained[('deployment form', 1)] / implied:.2f}x at batch 1, "
+        f"{retained[('deployment form', args.batch)] / implied:.2f}x at batch {args.batch} (target 1.5x)"
     )
-
 
 if __name__ == "__main__":
     main()

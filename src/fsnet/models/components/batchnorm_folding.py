@@ -4,20 +4,32 @@ In eval mode ``BN(x W^T + b) = x (s W)^T + (s (b - mean) + beta)`` with ``s = ga
 per output channel, so a per-point 1x1 conv and its BatchNorm cost one matmul and no extra pass over the
 (points, channels) output, which at the heads' widths (up to 1000 x 1024 per object) is memory bound. In
 training mode BatchNorm needs the batch statistics and runs as usual. Same maths, rounding aside.
+
+Two forms: :func:`linear_params` folds on every call (the module stays trainable and always reads the
+current weights), :func:`fold_batchnorms_` folds once for good, for a deployment copy
+(``FSNet.fused_for_inference``): the BatchNorm becomes ``nn.Identity`` and the per-call fold, a pass over
+each weight matrix that costs as much as the matmul's output at batch 1, disappears. Modules declare their
+(linear, BatchNorm) attribute pairs in ``linear_bn_pairs``.
 """
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 
-def folds(bn: nn.BatchNorm1d) -> bool:
-    """Whether ``bn`` is a fixed affine map now (eval mode with running statistics)."""
-    return not bn.training and bn.running_mean is not None and bn.running_var is not None
+def folds(bn: nn.Module) -> bool:
+    """Whether ``bn`` is a BatchNorm that is a fixed affine map now (eval mode with running statistics)."""
+    return (
+        isinstance(bn, nn.modules.batchnorm._BatchNorm)
+        and not bn.training
+        and bn.running_mean is not None
+        and bn.running_var is not None
+    )
 
 
-def linear_params(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[Tensor, Tensor]:
+def linear_params(linear: nn.Linear, bn: nn.Module) -> tuple[Tensor, Tensor]:
     """(weight (C_out, C_in), bias (C_out,)) of ``linear``, with ``bn`` folded in when :func:`folds`."""
     weight = linear.weight
     bias = linear.bias if linear.bias is not None else weight.new_zeros(weight.shape[0])
@@ -30,11 +42,43 @@ def linear_params(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[Tensor, Tensor
     return weight * scale.unsqueeze(1), bias * scale + shift
 
 
-def normalize_unfolded(bn: nn.BatchNorm1d, h: Tensor) -> Tensor:
+def normalize_unfolded(bn: nn.Module, h: Tensor) -> Tensor:
     """``bn(h)`` for h (R, C) unless :func:`linear_params` already folded it in (then h unchanged)."""
     return h if folds(bn) else bn(h)
 
 
-def linear_bn(x: Tensor, linear: nn.Linear, bn: nn.BatchNorm1d) -> Tensor:
+def linear_bn(x: Tensor, linear: nn.Linear, bn: nn.Module) -> Tensor:
     """``bn(linear(x))`` for x (R, C_in): one matmul in eval mode."""
     return normalize_unfolded(bn, F.linear(x, *linear_params(linear, bn)))
+
+
+def fold_into_linear(linear: nn.Linear, bn: nn.Module) -> nn.Module:
+    """Write ``bn``'s eval-mode affine map into ``linear``'s weight and bias (in place) and return the
+    ``nn.Identity`` that replaces ``bn``; anything but an eval-mode BatchNorm is returned unchanged."""
+    if not folds(bn):
+        if isinstance(bn, nn.modules.batchnorm._BatchNorm):
+            raise ValueError("fold_into_linear: put the module in eval mode first (BatchNorm in training mode)")
+        return bn
+    weight, bias = linear_params(linear, bn)
+    with torch.no_grad():
+        linear.weight.copy_(weight)
+        if linear.bias is None:
+            linear.bias = nn.Parameter(bias.detach().clone())
+        else:
+            linear.bias.copy_(bias)
+    return nn.Identity()
+
+
+def fold_batchnorms_(root: nn.Module) -> nn.Module:
+    """Fold, in place, every (linear, BatchNorm) pair that a submodule of ``root`` lists in its
+    ``linear_bn_pairs`` (attribute names; ``nn.ModuleList`` pairs fold element-wise). ``root`` must be in
+    eval mode. Returns ``root``."""
+    for module in root.modules():
+        for linear_name, bn_name in getattr(module, "linear_bn_pairs", ()):
+            linear, bn = getattr(module, linear_name), getattr(module, bn_name)
+            if isinstance(linear, nn.ModuleList):
+                for i, (lin, norm) in enumerate(zip(linear, bn, strict=True)):
+                    bn[i] = fold_into_linear(lin, norm)
+            else:
+                setattr(module, bn_name, fold_into_linear(linear, bn))
+    return root

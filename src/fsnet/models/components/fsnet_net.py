@@ -17,12 +17,14 @@ holds the straightforward formulation and the tests check that both give the sam
 
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.constants import NUM_CATEGORIES
-from fsnet.models.components.batchnorm_folding import linear_params, normalize_unfolded
+from fsnet.models.components.batchnorm_folding import fold_batchnorms_, linear_params, normalize_unfolded
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, gather_points
 from fsnet.models.components.pointnet import PointMLP, PointNetEncoder, ResidualPointNet
 from fsnet.models.components.rotation_heads import RotationHead
@@ -80,6 +82,8 @@ class SegReconHead(nn.Module):
         widths: hidden channels (paper: 512, 512), each with BatchNorm + ReLU.
         output_unit: metres per unit of the reconstructed coordinates (see ``FSNet``).
     """
+
+    linear_bn_pairs = (("first", "first_norm"),)
 
     def __init__(
         self, point_dim: int, global_dim: int, num_categories: int, widths=(512, 512), output_unit: float = 1.0
@@ -186,6 +190,7 @@ class FSNet(nn.Module):
                 f"FSNet: bad num_categories={num_categories} or num_head_points={num_head_points}"
             )
         self.num_categories, self.num_head_points = num_categories, num_head_points
+        self.inference_only = False  # True on fused_for_inference() copies
         self.encoder_kind, self.rotation_kind = encoder, rotation_head
         if encoder == "3dgc":
             self.encoder = GCN3DEncoder(
@@ -214,6 +219,15 @@ class FSNet(nn.Module):
         )  # fmt: skip
         kwargs.update(overrides)
         return cls(**kwargs)
+
+    def fused_for_inference(self) -> FSNet:
+        """A copy for deployment: every head BatchNorm folded into its linear map once (eval-mode
+        statistics), so no forward pays the per-call fold (at batch 1 about a tenth of the time). Same
+        outputs as ``self.eval()`` up to float rounding; a snapshot of the current weights, not for
+        training (its forward refuses training mode)."""
+        fused = fold_batchnorms_(copy.deepcopy(self).eval())
+        fused.inference_only = True
+        return fused
 
     def check_inputs(self, points: Tensor, category: Tensor, object_mask: Tensor | None) -> None:
         """Raise ValueError unless the inputs have the shapes and values :meth:`forward` expects."""
@@ -294,6 +308,8 @@ class FSNet(nn.Module):
             ``head_index`` (B, M) the selected points; ``head_mask`` (B, N) the mask they came from;
             ``global_feature`` (B, C).
         """
+        if self.training and self.inference_only:
+            raise RuntimeError("FSNet.fused_for_inference() copies are for inference: call .eval() on them")
         self.check_inputs(points, category, object_mask)
         one_hot = F.one_hot(category.long(), self.num_categories).to(points.dtype)
         feats = self.encoder(points, generator)

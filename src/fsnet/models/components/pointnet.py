@@ -31,6 +31,8 @@ class PointMLP(nn.Module):
         last_relu: apply ReLU after the last BatchNorm too.
     """
 
+    linear_bn_pairs = (("linears", "norms"),)  # see fsnet.models.components.batchnorm_folding
+
     def __init__(self, in_dim: int, widths: tuple[int, ...] | list[int], last_relu: bool = True):
         super().__init__()
         dims = [in_dim, *widths]
@@ -111,6 +113,8 @@ class ResidualPointNet(nn.Module):
         output_unit: metres per output unit (1: metres, 0.1: decimetres); see ``FSNet``'s
             ``metric_output_unit``.
     """
+
+    linear_bn_pairs = (("fcs", "fc_norms"),)
 
     def __init__(
         self,

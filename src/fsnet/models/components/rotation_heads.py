@@ -79,6 +79,8 @@ class VectorDecoder(nn.Module):
         dropout: dropout probability before the output (paper: 0.2).
     """
 
+    linear_bn_pairs = (("first", "first_norm"), ("second", "second_norm"), ("fc", "fc_norm"))
+
     def __init__(
         self, in_dim: int, out_dim: int, widths=(1024, 256), fc_width: int = 256, dropout: float = 0.2
     ):
