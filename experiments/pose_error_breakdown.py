@@ -5,10 +5,16 @@ and true green (y) and red (x) axes, the translation error (cm), the mean relati
 fractions of green / red errors under 10 degrees. The red axis is meaningless for the symmetric classes
 (bottle, bowl, can): it is listed for completeness.
 
+``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
+predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
+heads run on the ground-truth object mask instead of the predicted segmentation; plus the fraction within
+10 degrees and 10 cm (NOCS rotation rule). With ground-truth boxes every score is 1, so the NOCS AP of a
+class is about the square of such a fraction (precision and recall both stay near it along the ranking).
+
 Usage::
 
     python experiments/pose_error_breakdown.py CKPT [hydra overrides of the run, e.g. +experiment=med5
-        +schedule=long_cpu] [--max-batches N] [--stage val data.val_split=train]
+        +schedule=large_cpu] [--max-batches N] [--stage val data.val_split=train] [--iou-oracle]
 """
 
 from __future__ import annotations
@@ -19,15 +25,42 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
-from fsnet.constants import CATEGORIES
+from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, SYMMETRIC_ABOUT_Y
+from fsnet.geometry.boxes import make_rt
+from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
 from fsnet.models.prediction import predict_pose
 from fsnet.utils.config import compose_config
+
+ORACLES = ("pred", "R=gt", "T=gt", "S=gt", "gt mask")
 
 
 def axis_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Angle in degrees between (B, 3) vectors."""
     cos = torch.nn.functional.cosine_similarity(a, b, dim=-1).clamp(-1.0, 1.0)
     return torch.rad2deg(torch.acos(cos))
+
+
+def _exact_iou(rotation, translation, size, gt_rt: np.ndarray, gt_size: np.ndarray, symmetric: bool) -> float:
+    rt = make_rt(rotation, translation).double().numpy()
+    return iou_pair(rt, gt_rt, size.double().numpy(), gt_size, symmetric, "exact")
+
+
+def iou_oracle_rows(pose: dict, pose_gt_mask: dict, batch: dict) -> list[list[float]]:
+    """Per object: exact IoU of the prediction, of R / T / size replaced by the truth, of the prediction on
+    the ground-truth mask, and whether it is within 10 degrees and 10 cm."""
+    rows = []
+    for i in range(len(batch["category"])):
+        name = CATEGORIES[int(batch["category"][i])]
+        symmetric = name in SYMMETRIC_ABOUT_Y or (name == HANDLE_CATEGORY and int(batch["handle_visibility"][i]) == 0)
+        gt = make_rt(batch["R"][i], batch["T"][i]).double().numpy()
+        truth = (batch["R"][i], batch["T"][i], batch["size"][i])
+        pred = (pose["R"][i], pose["T"][i], pose["size"][i])
+        candidates = [pred] + [tuple(truth[k] if k == part else pred[k] for k in range(3)) for part in range(3)]
+        candidates.append((pose_gt_mask["R"][i], pose_gt_mask["T"][i], pose_gt_mask["size"][i]))
+        ious = [_exact_iou(*c, gt, truth[2].double().numpy(), symmetric) for c in candidates]
+        degrees, cm = pose_error_pair(make_rt(pred[0], pred[1]).double().numpy(), gt, symmetric)
+        rows.append([*ious, float(degrees <= 10 and cm <= 10)])
+    return rows
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,6 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--max-batches", type=int, default=None)
     parser.add_argument("--stage", choices=("test", "val"), default="test",
                         help="val with data.val_split=train: frames of the training list (fitting vs generalising)")
+    parser.add_argument("--iou-oracle", action="store_true", help="also the IoU table with true parts substituted")
     args = parser.parse_args(argv)
     cfg = compose_config("train", [*args.overrides, "data.num_workers=0", "data.persistent_workers=false"])
     model = instantiate(cfg.model, _convert_="all")
@@ -44,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     model.eval()
     datamodule = instantiate(cfg.data, _convert_="all")
     datamodule.setup("test" if args.stage == "test" else "fit")
-    rows = []
+    rows, oracle = [], []
     with torch.no_grad():
         loader = datamodule.test_dataloader() if args.stage == "test" else datamodule.val_dataloader()
         for i, batch in enumerate(loader):
@@ -52,12 +86,18 @@ def main(argv: list[str] | None = None) -> None:
                 break
             if len(batch["category"]) == 0:
                 continue
-            pose = predict_pose(model(batch), batch["category"], batch["mean_size"], model.hparams.rotation_method)
+            method = model.hparams.rotation_method
+            pose = predict_pose(model(batch), batch["category"], batch["mean_size"], method)
             green = axis_angle_deg(pose["R"][:, :, 1], batch["R"][:, :, 1])
             red = axis_angle_deg(pose["R"][:, :, 0], batch["R"][:, :, 0])
             t_cm = (pose["T"] - batch["T"]).norm(dim=-1) * 100
             size = ((pose["size"] - batch["size"]).abs() / batch["size"]).mean(dim=-1)
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size], dim=1))
+            if args.iou_oracle:
+                on_gt_mask = model.net(batch["points"], batch["category"], object_mask=batch["labels"] == 1)
+                pose_gt_mask = predict_pose(on_gt_mask, batch["category"], batch["mean_size"], method)
+                oracle += [[float(batch["category"][j]), *r]
+                           for j, r in enumerate(iou_oracle_rows(pose, pose_gt_mask, batch))]
     table = torch.cat(rows).numpy()
     print(f"{'class':8s} {'n':>4s} {'green':>7s} {'red':>7s} {'T cm':>6s} {'size':>6s} {'g<10':>5s} {'r<10':>5s}")
     for c, name in enumerate(CATEGORIES):
@@ -68,6 +108,17 @@ def main(argv: list[str] | None = None) -> None:
                   f"{np.mean(r[:, 1] < 10):5.2f} {np.mean(r[:, 2] < 10):5.2f}")
     print(f"all objects: median green {np.median(table[:, 1]):.1f} deg, translation {np.median(table[:, 3]):.2f} cm, "
           f"relative size error {np.median(table[:, 4]):.3f}")
+    if oracle:
+        o = np.array(oracle)
+        print("\nfraction of objects over exact IoU 0.5 (one part from the truth), and within 10deg10cm")
+        print(f"{'class':8s} " + " ".join(f"{k:>8s}" for k in ORACLES) + f" {'10d10cm':>8s}")
+        per_class = []
+        for c, name in enumerate(CATEGORIES):
+            r = o[o[:, 0] == c]
+            if len(r):
+                per_class.append([np.mean(r[:, k] > 0.5) for k in range(1, 6)] + [np.mean(r[:, 6])])
+                print(f"{name:8s} " + " ".join(f"{v:8.2f}" for v in per_class[-1]))
+        print(f"{'mean':8s} " + " ".join(f"{v:8.2f}" for v in np.mean(per_class, axis=0)))
 
 
 if __name__ == "__main__":
