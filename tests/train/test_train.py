@@ -85,7 +85,7 @@ def test_resume_from_last_checkpoint_reaches_the_same_state(make_cfg, tmp_path):
     short = (*SHORT, "model.scheduler.step_size=1")
     straight = _weights_after(make_cfg(*short))
     after_first = _weights_after(make_cfg(*short, "trainer.max_epochs=1",
-                                          f"callbacks.model_checkpoint.dirpath={tmp_path / 'ck'}"))
+                                          f"callbacks.last_checkpoint.dirpath={tmp_path / 'ck'}"))
     last = tmp_path / "ck" / "last.ckpt"
     checkpoint = torch.load(last, weights_only=True)
     assert all(torch.equal(checkpoint["state_dict"][k], after_first[k]) for k in after_first)
@@ -94,6 +94,16 @@ def test_resume_from_last_checkpoint_reaches_the_same_state(make_cfg, tmp_path):
     assert not all(torch.equal(after_first[k], resumed[k]) for k in after_first)  # it did train on
     differ = [k for k in straight if not torch.equal(straight[k], resumed[k])]
     assert not differ, f"the resumed run ends with other values in {len(differ)} tensors, e.g. {differ[:3]}"
+
+
+def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_older(make_cfg, tmp_path):
+    # monitor=step, mode=min: the first epoch stays the best one, later epochs never improve on it.
+    ck = tmp_path / "ck"
+    _weights_after(make_cfg(*SHORT, "callbacks.model_checkpoint.monitor=step", "callbacks.model_checkpoint.mode=min",
+                            f"callbacks.model_checkpoint.dirpath={ck}", f"callbacks.last_checkpoint.dirpath={ck}"))
+    assert sorted(p.name for p in ck.iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
+    assert torch.load(ck / "last.ckpt", weights_only=True)["epoch"] == 1
+    assert torch.load(ck / "epoch_000.ckpt", weights_only=True)["epoch"] == 0
 
 
 def test_rng_states_come_back_when_a_fit_loads_the_checkpoint_only():

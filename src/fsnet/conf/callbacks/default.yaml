@@ -1,12 +1,18 @@
-model_checkpoint:
+model_checkpoint:              # the best epoch by the monitored metric (tested after training)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch_{epoch:03d}"
   auto_insert_metric_name: false
-  save_last: true
   save_top_k: 1
   monitor: val/score           # mean of exact IoU50 and 10deg10cm over the classes present
   mode: max
+last_checkpoint:               # last.ckpt after every epoch, what ckpt_path=... resumes from (Lightning's
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint   # save_last writes it only when the best improves)
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  save_top_k: 1
+  monitor: null
+  enable_version_counter: false
 progress_bar:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 10
