@@ -1,11 +1,13 @@
-"""Fused CPU kernels of the 3DGC layers (``csrc/``), compiled on first use: the neighbour max and kNN.
+"""Fused CPU kernels of the 3DGC layers (``csrc/``), compiled on first use: the neighbour max, kNN and the
+nearest point for upsampling.
 
 :func:`fsnet.models.components.gcn3d.support_max` computes ``sum_s max_j ReLU(<d_ij, k_s>) [* f_js]``. In
 torch ops that needs the (rows, k, S*C) neighbour tensor, or a loop over cache-sized chunks of it; the
 kernel keeps one running max of S*C values per point instead, in a vectorised loop over the neighbours, on
 ATen's intra-op threads. Training saves the arg-max neighbour (one byte per output value and support), so
 the backward pass reads S*C values per point instead of recomputing k*S*C. :func:`native_knn` replaces the
-(B, N, N) distance matrix and its ``topk`` by one pass per point that keeps the k best.
+(B, N, N) distance matrix and its ``topk`` by one pass per point that keeps the k best, and
+:func:`native_nearest` the (B, N, M) matrix and ``argmin`` of nearest upsampling by one pass per point.
 
 The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
 into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
