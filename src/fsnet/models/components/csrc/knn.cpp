@@ -1,14 +1,28 @@
 // k nearest neighbours of every point of a batch of clouds, the point itself excluded, nearest first
 // (fsnet.models.components.gcn3d.knn), and the nearest reference point of every query point
-// (fsnet.models.components.gcn3d.nearest_index, for nearest upsampling). Per point: all N squared distances in one vectorised pass (exact
-// differences, no |a|^2 + |b|^2 - 2ab cancellation), then one scan that keeps the k best in a sorted list;
-// equal distances keep the lower index first. Points are processed in parallel on ATen's intra-op pool.
+// (fsnet.models.components.gcn3d.nearest_index, for nearest upsampling). Per point: all squared distances in
+// one vectorised pass (exact differences, no |a|^2 + |b|^2 - 2ab cancellation), then one scan: kNN keeps
+// the k best in a sorted list, nearest the first minimum; equal distances keep the lower index first.
+// Points are processed in parallel on ATen's intra-op pool.
 
 #include "gcn3d_kernels.h"
 
 #include <ATen/Parallel.h>
 
 #include <limits>
+
+namespace {
+
+// d[j] = |cloud_j - (x, y, z)|^2 for the m points of cloud, from exact differences, vectorised.
+inline void squared_distances(const float* cloud, int64_t m, float x, float y, float z, float* d) {
+#pragma omp simd
+  for (int64_t j = 0; j < m; ++j) {
+    const float dx = cloud[3 * j] - x, dy = cloud[3 * j + 1] - y, dz = cloud[3 * j + 2] - z;
+    d[j] = dx * dx + dy * dy + dz * dz;
+  }
+}
+
+}  // namespace
 
 torch::Tensor knn_forward(torch::Tensor points, int64_t k) {
   TORCH_CHECK(points.dim() == 3 && points.size(2) == 3, "knn: points must be (B, N, 3)");
@@ -26,11 +40,7 @@ torch::Tensor knn_forward(torch::Tensor points, int64_t k) {
       const float* cloud = p + (r - i) * 3;
       const float x = cloud[3 * i], y = cloud[3 * i + 1], z = cloud[3 * i + 2];
       float* d = dist.data();
-#pragma omp simd
-      for (int64_t j = 0; j < n; ++j) {
-        const float dx = cloud[3 * j] - x, dy = cloud[3 * j + 1] - y, dz = cloud[3 * j + 2] - z;
-        d[j] = dx * dx + dy * dy + dz * dz;
-      }
+      squared_distances(cloud, n, x, y, z, d);
       d[i] = std::numeric_limits<float>::infinity();
       int64_t count = 0;
       for (int64_t j = 0; j < n; ++j) {
@@ -71,11 +81,7 @@ torch::Tensor nearest_forward(torch::Tensor query, torch::Tensor reference) {
       const float* cloud = ref + (r / n) * m * 3;
       const float x = q[3 * r], y = q[3 * r + 1], z = q[3 * r + 2];
       float* d = dist.data();
-#pragma omp simd
-      for (int64_t j = 0; j < m; ++j) {
-        const float dx = cloud[3 * j] - x, dy = cloud[3 * j + 1] - y, dz = cloud[3 * j + 2] - z;
-        d[j] = dx * dx + dy * dy + dz * dz;
-      }
+      squared_distances(cloud, m, x, y, z, d);
       int64_t which = 0;  // the first of equal minima, as torch.argmin
       for (int64_t j = 1; j < m; ++j) {
         if (d[j] < d[which]) which = j;
