@@ -222,9 +222,10 @@ class FSNet(nn.Module):
 
     def fused_for_inference(self) -> FSNet:
         """A copy for deployment: every head BatchNorm folded into its linear map once (eval-mode
-        statistics), so no forward pays the per-call fold (at batch 1 about a tenth of the time). Same
-        outputs as ``self.eval()`` up to float rounding; a snapshot of the current weights, not for
-        training (its forward refuses training mode)."""
+        statistics), so no forward pays the per-call fold (a pass over every head weight matrix, about 4.4 M
+        values at paper widths, as many as the heads' activations at batch 1). Same outputs as ``self.eval()``
+        up to float rounding; a snapshot of the current weights, not for training (its forward refuses
+        training mode)."""
         fused = fold_batchnorms_(copy.deepcopy(self).eval())
         fused.inference_only = True
         return fused
