@@ -7,9 +7,10 @@ training mode BatchNorm needs the batch statistics and runs as usual. Same maths
 
 Two forms: :func:`linear_params` folds on every call (the module stays trainable and always reads the
 current weights), :func:`fold_batchnorms_` folds once for good, for a deployment copy
-(``FSNet.fused_for_inference``): the BatchNorm becomes ``nn.Identity`` and the per-call fold, a pass over
-each weight matrix that costs as much as the matmul's output at batch 1, disappears. Modules declare their
-(linear, BatchNorm) attribute pairs in ``linear_bn_pairs``.
+(``FSNet.fused_for_inference``; ``YOLOv3.fused_for_inference``, whose linear maps are convolutions): the
+BatchNorm becomes ``nn.Identity`` and the per-call fold, a pass over each weight matrix that costs as much
+as the matmul's output at batch 1, disappears. Modules declare their (linear map, BatchNorm) attribute pairs
+in ``linear_bn_pairs``.
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ def folds(bn: nn.Module) -> bool:
     )
 
 
-def linear_params(linear: nn.Linear, bn: nn.Module) -> tuple[Tensor, Tensor]:
-    """(weight (C_out, C_in), bias (C_out,)) of ``linear``, with ``bn`` folded in when :func:`folds`."""
+def linear_params(linear: nn.Module, bn: nn.Module) -> tuple[Tensor, Tensor]:
+    """(weight (C_out, ...), bias (C_out,)) of ``linear`` (an ``nn.Linear``, or a convolution: any linear map
+    with a weight whose first dimension is C_out), with ``bn`` folded in when :func:`folds`."""
     weight = linear.weight
     bias = linear.bias if linear.bias is not None else weight.new_zeros(weight.shape[0])
     if not folds(bn):
@@ -39,7 +41,7 @@ def linear_params(linear: nn.Linear, bn: nn.Module) -> tuple[Tensor, Tensor]:
     shift = -bn.running_mean * scale
     if bn.weight is not None:
         scale, shift = scale * bn.weight, shift * bn.weight + bn.bias
-    return weight * scale.unsqueeze(1), bias * scale + shift
+    return weight * scale.view(-1, *[1] * (weight.dim() - 1)), bias * scale + shift
 
 
 def normalize_unfolded(bn: nn.Module, h: Tensor) -> Tensor:
@@ -52,7 +54,7 @@ def linear_bn(x: Tensor, linear: nn.Linear, bn: nn.Module) -> Tensor:
     return normalize_unfolded(bn, F.linear(x, *linear_params(linear, bn)))
 
 
-def fold_into_linear(linear: nn.Linear, bn: nn.Module) -> nn.Module:
+def fold_into_linear(linear: nn.Module, bn: nn.Module) -> nn.Module:
     """Write ``bn``'s eval-mode affine map into ``linear``'s weight and bias (in place) and return the
     ``nn.Identity`` that replaces ``bn``; anything but an eval-mode BatchNorm is returned unchanged."""
     if not folds(bn):

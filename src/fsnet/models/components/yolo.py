@@ -25,6 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fsnet.models.components.batchnorm_folding import fold_batchnorms_
+
 DOWNSAMPLE_KINDS: tuple[str, ...] = ("conv", "maxpool", "maxpool1")
 LEAKY_SLOPE = 0.1
 """Darknet's leaky ReLU."""
@@ -32,6 +34,8 @@ LEAKY_SLOPE = 0.1
 
 class ConvBNLeaky(nn.Sequential):
     """Darknet convolution: conv (no bias) + BatchNorm + leaky ReLU 0.1, 'same' padding."""
+
+    linear_bn_pairs = (("0", "1"),)  # see fsnet.models.components.batchnorm_folding
 
     def __init__(self, c_in: int, c_out: int, kernel: int, stride: int = 1) -> None:
         super().__init__(nn.Conv2d(c_in, c_out, kernel, stride, kernel // 2, bias=False),
@@ -202,17 +206,7 @@ class YOLOv3(nn.Module):
         """A copy for deployment: every BatchNorm folded into its convolution (eval-mode statistics), the
         weights in channels-last memory order (faster convolutions and pooling on CPU). Same outputs as
         ``self.eval()`` up to float rounding; not for training."""
-        fused = copy.deepcopy(self).eval()
-        with torch.no_grad():
-            for module in fused.modules():
-                if isinstance(module, ConvBNLeaky) and isinstance(module[1], nn.BatchNorm2d):
-                    conv, bn = module[0], module[1]
-                    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
-                    merged = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
-                                       conv.padding, bias=True)
-                    merged.weight.copy_(conv.weight * scale[:, None, None, None])
-                    merged.bias.copy_(bn.bias - bn.running_mean * scale)
-                    module[0], module[1] = merged, nn.Identity()
+        fused = fold_batchnorms_(copy.deepcopy(self).eval())
         fused.channels_last = True
         return fused.to(memory_format=torch.channels_last)
 
