@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
-from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, SYMMETRIC_ABOUT_Y
+from fsnet.constants import CATEGORIES, is_symmetric
 from fsnet.geometry.boxes import make_rt
 from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
 from fsnet.models.prediction import predict_pose
@@ -51,7 +51,7 @@ def iou_oracle_rows(pose: dict, pose_gt_mask: dict, batch: dict) -> list[list[fl
     rows = []
     for i in range(len(batch["category"])):
         name = CATEGORIES[int(batch["category"][i])]
-        symmetric = name in SYMMETRIC_ABOUT_Y or (name == HANDLE_CATEGORY and int(batch["handle_visibility"][i]) == 0)
+        symmetric = is_symmetric(name, handle_visible=bool(batch["handle_visibility"][i]))
         gt = make_rt(batch["R"][i], batch["T"][i]).double().numpy()
         truth = (batch["R"][i], batch["T"][i], batch["size"][i])
         pred = (pose["R"][i], pose["T"][i], pose["size"][i])

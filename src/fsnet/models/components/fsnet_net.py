@@ -151,8 +151,8 @@ class FSNet(nn.Module):
         rot_coords: also give the rotation decoders the selected points' centred, RMS-normalised
             coordinates (not in the paper; see :class:`RotationHead`).
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
-        kernel_backend: how the 3DGC neighbour max and kNN run (speed only): ``auto`` (the compiled CPU
-            kernels where they build, else torch ops), ``native``, ``torch``; see
+        kernel_backend: how the 3DGC neighbour max, kNN and nearest upsampling run (speed only): ``auto``
+            (the compiled CPU kernels where they build, else torch ops), ``native``, ``torch``; see
             :data:`fsnet.models.components.gcn3d.KERNEL_BACKENDS`.
     """
 

@@ -57,7 +57,7 @@ point), ``stride`` (every ``N // m``-th point in input order; free, deterministi
 subset whenever the input points come in random order)."""
 
 KERNEL_BACKENDS = ("auto", "native", "torch")
-"""How :func:`support_max` and :func:`knn` compute: ``native`` (the fused CPU kernels of
+"""How :func:`support_max`, :func:`knn` and :func:`nearest_index` compute: ``native`` (the fused CPU kernels of
 :mod:`fsnet.models.components.gcn3d_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
 any device), ``auto`` (native where it applies and builds, else torch). All give the same numbers."""
 
