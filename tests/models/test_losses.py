@@ -18,7 +18,7 @@ def _batch(b=4, n=32, symmetric=(True, False, True, False)):
     return {
         "labels": labels, "recon_target": points * labels[..., None], "R": R, "green": R[:, :, 1],
         "red": R[:, :, 0], "symmetric": torch.tensor(symmetric), "size": torch.rand(b, 3, generator=g) * 0.2 + 0.05,
-        "t_residual": torch.randn(b, 3, generator=g) * 0.01, "size_residual": torch.randn(b, 3, generator=g) * 0.01,
+        "T": torch.randn(b, 3, generator=g) * 0.1, "size_residual": torch.randn(b, 3, generator=g) * 0.01,
     }
 
 
@@ -26,7 +26,7 @@ def _perfect(batch):
     sign = 2 * batch["labels"] - 1
     logits = torch.stack([-10 * sign, 10 * sign], dim=-1).float()
     return {"seg_logits": logits, "recon": batch["recon_target"].clone(), "green": batch["green"] * 3,
-            "red": batch["red"] * 0.5, "t_residual": batch["t_residual"].clone(),
+            "red": batch["red"] * 0.5, "translation": batch["T"].clone(),
             "size_residual": batch["size_residual"].clone()}
 
 
@@ -76,3 +76,15 @@ def test_cosine_loss_is_scale_invariant():
     v = torch.tensor([[1.0, 2.0, 3.0]])
     assert cosine_loss(5 * v, v).item() == pytest.approx(0.0, abs=1e-6)
     assert cosine_loss(-v, v).item() == pytest.approx(2.0, abs=1e-6)
+
+
+def test_translation_term_is_relative_to_the_mask_the_heads_used():
+    # With the heads on the predicted mask, the centroid differs from the ground-truth object points' one;
+    # the right translation must cost nothing, whatever residual it took to get there.
+    batch = _batch()
+    out = _perfect(batch)
+    centroid = batch["T"] + torch.tensor([0.03, -0.02, 0.01])
+    out.update(centroid=centroid, t_residual=batch["T"] - centroid, translation=centroid + (batch["T"] - centroid))
+    assert FSNetLoss()(out, batch)["res"] < 1e-12
+    out["translation"] = out["translation"] + 0.01
+    assert FSNetLoss()(out, batch)["res"] == pytest.approx(1e-4, rel=1e-4)

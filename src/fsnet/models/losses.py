@@ -6,7 +6,9 @@
 - ``L_rot`` (decoupled head): ``(1 - cos(green)) + lambda_r (1 - cos(red))``, the paper's cosine similarity
   written as a loss to minimise; ``lambda_r = 0`` for circularly symmetric objects (bottle, bowl, can, mug with
   hidden handle), whose red vector is undefined. G2L head: MSE of the 8 object-centred box corners.
-- ``L_res``: MSE of the translation and size residuals (metres).
+- ``L_res``: MSE of the translation and size residuals (metres). The translation residual is relative to the
+  centroid of the points the heads used (ground-truth or predicted mask), so its target is ``T - centroid``
+  and the term is computed as the MSE of ``translation = centroid + residual`` against ``T``.
 Default weights are the paper's 0.001 / 1 / 0.001 / 1 (``conf/model/fsnet.yaml``).
 """
 
@@ -52,10 +54,10 @@ class FSNetLoss(nn.Module):
 
         Args:
             outputs: of :class:`fsnet.models.components.fsnet_net.FSNet`: ``seg_logits (B,N,2)``,
-                ``recon (B,N,3)``, ``green``/``red (B,3)`` or ``corners (B,8,3)``, ``t_residual``,
+                ``recon (B,N,3)``, ``green``/``red (B,3)`` or ``corners (B,8,3)``, ``translation``,
                 ``size_residual (B,3)``.
             batch: ``labels (B,N)`` 0/1, ``recon_target (B,N,3)``, ``green``, ``red (B,3)``, ``symmetric (B,)``,
-                ``R (B,3,3)``, ``size``, ``t_residual``, ``size_residual (B,3)``.
+                ``R (B,3,3)``, ``size``, ``T``, ``size_residual (B,3)``.
         """
         labels = batch["labels"]
         seg = F.cross_entropy(outputs["seg_logits"].reshape(-1, 2), labels.reshape(-1))
@@ -69,7 +71,9 @@ class FSNetLoss(nn.Module):
             red_weight = torch.where(batch["symmetric"], 0.0, self.red_weight).to(outputs["green"].dtype)
             rot = (cosine_loss(outputs["green"], batch["green"])
                    + red_weight * cosine_loss(outputs["red"], batch["red"])).mean()
-        res = (F.mse_loss(outputs["t_residual"], batch["t_residual"])
+        # Not the sample's t_residual (T minus the centroid of the ground-truth object points): with the heads
+        # on the predicted mask the network's residual is relative to that mask's centroid.
+        res = (F.mse_loss(outputs["translation"], batch["T"])
                + F.mse_loss(outputs["size_residual"], batch["size_residual"]))
         terms = {"seg": seg, "rec": rec, "rot": rot, "res": res}
         terms["total"] = sum(self.weights[k] * terms[k] for k in LOSS_TERMS)
