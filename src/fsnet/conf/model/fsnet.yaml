@@ -2,7 +2,8 @@
 # Med5 of the ablation table.
 _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
-heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points
+heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points (false: on the
+                            # predicted mask, as at test time; the CPU schedules do that)
 vis_objects: 8
 
 net:
