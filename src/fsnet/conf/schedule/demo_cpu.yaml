@@ -1,8 +1,9 @@
 # @package _global_
 # The short CPU run of `make demo`: FS-Net at 1/4 width on 512 points, a few epochs on the demo data.
 # Two choices are not the paper's. A/B on this schedule (2026-12-15, exact IoU50 / 10deg10cm, ground-truth
-# boxes): paper weights and heads on the ground-truth mask 36.3 / 21.2; segmentation weight 0.01 48.1 / 28.7;
-# both 54.9 / 30.0.
+# boxes; one run each, so a few points are noise): paper weights, heads on the ground-truth mask 36.3 / 21.2;
+# segmentation weight 0.01 48.1 / 28.7; heads on the predicted mask and segmentation weight 0.01 54.9 / 30.0,
+# 0.1 58.3 / 31.9, 1.0 53.1 / 33.0.
 defaults:
   - override /model: fsnet_small
 
@@ -18,7 +19,7 @@ model:
     num_head_points: 256
   loss:
     rot: 0.01        # the paper's 0.001 needs its 50 epochs; a short run needs the rotation signal sooner
-    seg: 0.01        # the mask sets the centroid the translation is measured from (A/B above)
+    seg: 0.1         # the mask sets the centroid the translation is measured from (A/B above)
   scheduler:
     step_size: 4
 trainer:
