@@ -79,12 +79,13 @@ def test_cosine_loss_is_scale_invariant():
 
 
 def test_translation_term_is_relative_to_the_mask_the_heads_used():
-    # With the heads on the predicted mask, the centroid differs from the ground-truth object points' one;
-    # the right translation must cost nothing, whatever residual it took to get there.
+    # With the heads on the predicted mask, its centroid differs from the ground-truth object points' one (the
+    # sample's t_residual is relative to the latter); the right translation must cost nothing.
     batch = _batch()
+    batch["t_residual"] = batch["T"] - (batch["T"] + 0.02)  # T minus the ground-truth points' centroid
     out = _perfect(batch)
-    centroid = batch["T"] + torch.tensor([0.03, -0.02, 0.01])
-    out.update(centroid=centroid, t_residual=batch["T"] - centroid, translation=centroid + (batch["T"] - centroid))
+    centroid = batch["T"] + torch.tensor([0.03, -0.02, 0.01])  # the predicted mask's centroid
+    out.update(centroid=centroid, t_residual=batch["T"] - centroid, translation=batch["T"].clone())
     assert FSNetLoss()(out, batch)["res"] < 1e-12
     out["translation"] = out["translation"] + 0.01
     assert FSNetLoss()(out, batch)["res"] == pytest.approx(1e-4, rel=1e-4)
