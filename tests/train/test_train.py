@@ -97,10 +97,11 @@ def test_resume_from_last_checkpoint_reaches_the_same_state(make_cfg, tmp_path):
 
 
 def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_older(make_cfg, tmp_path):
-    # monitor=step, mode=min: the first epoch stays the best one, later epochs never improve on it.
+    # monitor=step, mode=min: the first epoch stays the best one, later epochs never improve on it. Only the
+    # best checkpoint's folder is set: last.ckpt must follow it.
     ck = tmp_path / "ck"
     _weights_after(make_cfg(*SHORT, "callbacks.model_checkpoint.monitor=step", "callbacks.model_checkpoint.mode=min",
-                            f"callbacks.model_checkpoint.dirpath={ck}", f"callbacks.last_checkpoint.dirpath={ck}"))
+                            f"callbacks.model_checkpoint.dirpath={ck}"))
     assert sorted(p.name for p in ck.iterdir()) == ["epoch_000.ckpt", "last.ckpt"]
     assert torch.load(ck / "last.ckpt", weights_only=True)["epoch"] == 1
     assert torch.load(ck / "epoch_000.ckpt", weights_only=True)["epoch"] == 0

@@ -8,7 +8,7 @@ model_checkpoint:              # the best epoch by the monitored metric (tested 
   mode: max
 last_checkpoint:               # last.ckpt after every epoch, what ckpt_path=... resumes from (Lightning's
   _target_: lightning.pytorch.callbacks.ModelCheckpoint   # save_last writes it only when the best improves)
-  dirpath: ${paths.output_dir}/checkpoints
+  dirpath: ${..model_checkpoint.dirpath}   # one checkpoint folder: set model_checkpoint.dirpath to move both
   filename: last
   save_top_k: 1
   monitor: null
