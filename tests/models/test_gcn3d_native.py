@@ -26,9 +26,11 @@ def _graph(b, n, k, seed):
 
 @pytest.mark.parametrize("with_features", [False, True])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_native_matches_the_float64_torch_formulation_values_and_grads(with_features, threads):
-    # The float64 torch formulation is checked against the formula itself in test_gcn3d.py.
-    b, n, k, s, c = 3, 50, 6, 3, 7
+@pytest.mark.parametrize("c", [7, 31])
+def test_native_matches_the_float64_torch_formulation_values_and_grads(with_features, threads, c):
+    # The float64 torch formulation is checked against the formula itself in test_gcn3d.py. S*C = 21 runs
+    # only the kernel's scalar column loop; 93 = 64 + 16 + 13 runs its wide block, a 16-column block and it.
+    b, n, k, s = 3, 50, 6, 3
     nbr, d, g = _graph(b, n, k, seed=1)
     kernel = torch.nn.functional.normalize(torch.randn(3, s * c, generator=g), dim=0).requires_grad_()
     feats = torch.randn(b, n, s * c, generator=g).requires_grad_() if with_features else None

@@ -54,6 +54,20 @@ def linear_bn(x: Tensor, linear: nn.Linear, bn: nn.Module) -> Tensor:
     return normalize_unfolded(bn, F.linear(x, *linear_params(linear, bn)))
 
 
+def linear_bn_max(x: Tensor, linear: nn.Linear, bn: nn.Module, points: int) -> Tensor:
+    """``bn(linear(x))`` maximised over each object's points: x (B * points, C_in) -> (B, C_out).
+
+    Where ``bn`` is a fixed affine map (folded now, or already folded away into ``linear``) the bias is added
+    after the max (``max_p (y_p + b) = max_p y_p + b``): the matmul writes its output without first copying
+    the bias into it, and the addition runs on B rows instead of B * points.
+    """
+    if folds(bn) or isinstance(bn, nn.Identity):
+        weight, bias = linear_params(linear, bn)
+        return (x @ weight.t()).view(-1, points, weight.shape[0]).amax(dim=1) + bias
+    y = linear_bn(x, linear, bn)
+    return y.view(-1, points, y.shape[-1]).amax(dim=1)
+
+
 def fold_into_linear(linear: nn.Module, bn: nn.Module) -> nn.Module:
     """Write ``bn``'s eval-mode affine map into ``linear``'s weight and bias (in place) and return the
     ``nn.Identity`` that replaces ``bn``; anything but an eval-mode BatchNorm is returned unchanged."""

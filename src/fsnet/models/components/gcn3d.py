@@ -578,6 +578,28 @@ class GraphPool(nn.Module):
 # -------------------------------------------------------------------------------------------- encoder
 
 
+def _stacked_projections(tabled: list, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """One table of rows ``x @ weight[:, cols]^T`` for every (x (B, N_l, C_l), first column, _) in ``tabled``,
+    then the ``bias`` rows (B, C_out) if given: (sum of B * N_l [+ B], C_out).
+
+    Without autograd the matmuls write into the table directly; with it they are concatenated (``out=``
+    does not record gradients), which costs one more pass over the table.
+    """
+    blocks = [(x.reshape(-1, x.shape[-1]), weight[:, col : col + x.shape[-1]].t()) for x, col, _ in tabled]
+    tail = [] if bias is None else [bias]
+    if torch.is_grad_enabled() and (weight.requires_grad or any(x.requires_grad for x, _ in blocks)):
+        return torch.cat([x @ w_t for x, w_t in blocks] + tail)
+    rows = sum(x.shape[0] for x, _ in blocks) + sum(t.shape[0] for t in tail)
+    table = weight.new_empty(rows, weight.shape[0])
+    start = 0
+    for x, w_t in blocks:
+        torch.mm(x, w_t, out=table[start : start + x.shape[0]])
+        start += x.shape[0]
+    if tail:
+        table[start:].copy_(bias)
+    return table
+
+
 @dataclass
 class PointFeatures:
     """Per-layer features at their own resolution, plus what nearest upsampling needs.
@@ -677,18 +699,14 @@ class PointFeatures:
         bias_rows = (torch.arange(b, device=self.features[0].device) + offset).repeat_interleave(m)
         outs = []
         for w, bias in zip(weights, biases, strict=True):
-            table = [
-                torch.matmul(x, w[:, col : col + x.shape[-1]].t()).reshape(-1, w.shape[0])
-                for x, col, _ in tabled
-            ]
             cols = list(bag)
-            if bias is not None and table:
-                table.append(bias)
+            if bias is not None and tabled:
                 cols.append(bias_rows)
             # The gathered sum (or the bias) first; the direct levels' matmuls then accumulate into it
             # (addmm_: the GEMM adds to its output), which saves a pass over the (B * M, C_out) result.
-            if table:
-                out = F.embedding_bag(torch.stack(cols, dim=1), torch.cat(table), mode="sum")
+            if tabled:
+                table = _stacked_projections(tabled, w, bias)
+                out = F.embedding_bag(torch.stack(cols, dim=1), table, mode="sum")
             else:
                 out = None if bias is None else bias.repeat_interleave(m, dim=0)
             for (x, col, _), rows in zip(direct, direct_rows, strict=True):

@@ -120,6 +120,7 @@ class NativeSupportMax(torch.autograd.Function):
             neighbors.contiguous(),
             num_supports,
             save,
+            rows_per_object,
         )
         ctx.save_for_backward(dirs, kernel, feats, neighbors, argmax)
         ctx.num_supports, ctx.rows_per_object = num_supports, rows_per_object

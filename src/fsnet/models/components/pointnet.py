@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fsnet.models.components.batchnorm_folding import linear_bn
+from fsnet.models.components.batchnorm_folding import linear_bn, linear_bn_max
 from fsnet.models.components.gcn3d import PointFeatures
 
 
@@ -51,6 +51,16 @@ class PointMLP(nn.Module):
                 h = F.relu(h, inplace=True)
             outs.append(h.view(b, n, -1))
         return outs if return_all else outs[-1]
+
+    def max_over_points(self, x: Tensor) -> Tensor:
+        """``forward(x).amax(dim=1)``: x (B, N, in_dim) -> (B, widths[-1]); the last layer's bias is added
+        after the max where it can be (:func:`~fsnet.models.components.batchnorm_folding.linear_bn_max`)."""
+        b, n, _ = x.shape
+        h = x.reshape(b * n, -1)
+        for lin, bn in zip(self.linears[:-1], self.norms[:-1], strict=True):
+            h = F.relu(linear_bn(h, lin, bn), inplace=True)
+        h = linear_bn_max(h, self.linears[-1], self.norms[-1], n)
+        return F.relu(h) if self.last_relu else h
 
 
 class PointNetEncoder(nn.Module):
@@ -147,7 +157,7 @@ class ResidualPointNet(nn.Module):
                 f"ResidualPointNet: expected one_hot {(points.shape[0], self.num_categories)}, "
                 f"got {tuple(one_hot.shape)}"
             )
-        h = torch.cat([self.mlp(points).amax(dim=1), one_hot.to(points.dtype)], dim=1)
+        h = torch.cat([self.mlp.max_over_points(points), one_hot.to(points.dtype)], dim=1)
         for fc, bn in zip(self.fcs, self.fc_norms, strict=True):
             h = F.relu(linear_bn(h, fc, bn), inplace=True)
         out = self.out(self.dropout(h)) * self.output_unit

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.geometry.boxes import box_corners
-from fsnet.models.components.batchnorm_folding import linear_bn, linear_params, normalize_unfolded
+from fsnet.models.components.batchnorm_folding import linear_bn, linear_bn_max, linear_params, normalize_unfolded
 from fsnet.models.components.gcn3d import PointFeatures
 
 ROTATION_HEADS = ("decoupled", "g2l")
@@ -111,7 +111,8 @@ class VectorDecoder(nn.Module):
         """
         b, m, _ = h.shape
         h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * m, -1)), inplace=True)
-        h = F.relu(linear_bn(h, self.second, self.second_norm), inplace=True).view(b, m, -1).amax(dim=1)
+        # max over points first, ReLU after: the same (ReLU is monotonic) on B rows instead of B * M
+        h = F.relu(linear_bn_max(h, self.second, self.second_norm, m))
         h = F.relu(linear_bn(h, self.fc, self.fc_norm), inplace=True)
         return self.out(self.dropout(h))
 

@@ -6,7 +6,8 @@
 #include <vector>
 
 std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor kernel, torch::Tensor feats,
-                                               torch::Tensor nbr, int64_t s, bool save_argmax);
+                                               torch::Tensor nbr, int64_t s, bool save_argmax,
+                                               int64_t rows_per_object);
 
 std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::Tensor dirs, torch::Tensor kernel,
                                                 torch::Tensor feats, torch::Tensor nbr, torch::Tensor argmax,

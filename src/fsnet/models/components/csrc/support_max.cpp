@@ -4,9 +4,8 @@
 //   theta_ijs = <d_ij, kernel[:, sc]>
 //   graph conv:   out[i, c] = sum_s max_j ReLU(theta) * feats[nbr_ij, sc]
 //   surface conv: out[i, c] = sum_s ReLU(max_j theta)
-// One pass over the neighbours keeps a running max of S*C values in L1 instead of materialising the
-// (rows, k, S*C) tensor; the column loop is contiguous and vectorises. Training saves the arg-max neighbour
-// (uint8) per (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
+// Per row, the running max over the neighbours is kept in registers, up to 64 columns at a time, instead of
+// materialising the (rows, k, S*C) tensor. Training saves the arg-max neighbour (uint8) per (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
 // Rows are processed in parallel with ATen's intra-op pool (torch.set_num_threads applies).
 
 #include "gcn3d_kernels.h"
@@ -15,58 +14,154 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 namespace {
 
-template <bool kFeats, bool kArgmax>
-void forward_rows(const float* dirs, const float* kernel, const float* feats, const int64_t* nbr, float* out,
-                  uint8_t* argmax, int64_t begin, int64_t end, int64_t k, int64_t s, int64_t c) {
-  const int64_t sc = s * c;
-  const float* k0 = kernel;
-  const float* k1 = kernel + sc;
-  const float* k2 = kernel + 2 * sc;
-  std::vector<float> best(sc), which(kArgmax ? sc : 1);
-  float* a = best.data();
-  float* w = which.data();
-  for (int64_t i = begin; i < end; ++i) {
-    const float* d = dirs + i * k * 3;
-    const int64_t* nb = nbr + i * k;
-    for (int64_t j = 0; j < k; ++j) {
-      const float d0 = d[3 * j], d1 = d[3 * j + 1], d2 = d[3 * j + 2];
-      const float* f = kFeats ? feats + nb[j] * sc : nullptr;
-      const float jf = static_cast<float>(j);
-      if (j == 0) {
-#pragma omp simd
-        for (int64_t q = 0; q < sc; ++q) {
-          float t = d0 * k0[q] + d1 * k1[q] + d2 * k2[q];
-          if (kFeats) t = std::max(t, 0.0f) * f[q];
-          a[q] = t;
-          if (kArgmax) w[q] = 0.0f;
-        }
-      } else {
-#pragma omp simd
-        for (int64_t q = 0; q < sc; ++q) {
-          float t = d0 * k0[q] + d1 * k1[q] + d2 * k2[q];
-          if (kFeats) t = std::max(t, 0.0f) * f[q];
-          const bool greater = t > a[q];
-          a[q] = greater ? t : a[q];
-          if (kArgmax) w[q] = greater ? jf : w[q];
-        }
-      }
-    }
-    float* o = out + i * c;
-    for (int64_t q = 0; q < c; ++q) o[q] = 0.0f;
-    for (int64_t si = 0; si < s; ++si) {
-      const float* as = a + si * c;
-#pragma omp simd
-      for (int64_t q = 0; q < c; ++q) o[q] += kFeats ? as[q] : std::max(as[q], 0.0f);
-    }
-    if (kArgmax) {
-      uint8_t* m = argmax + i * sc;
-      for (int64_t q = 0; q < sc; ++q) m[q] = static_cast<uint8_t>(w[q]);
+// 16 floats. GCC/Clang vector extensions: one zmm with AVX-512, two ymm with AVX2, four xmm otherwise.
+typedef float vf __attribute__((vector_size(64)));
+constexpr int64_t kLanes = 16;
+// Vectors per register block: 3 of support directions and 1 (2 in training) accumulator each, which must fit
+// the 32 zmm registers of AVX-512 (16 ymm with AVX2: 2 each).
+#ifdef __AVX512F__
+constexpr int kWideVectors = 4;
+#else
+constexpr int kWideVectors = 1;
+#endif
+
+typedef float vf_unaligned __attribute__((vector_size(64), aligned(4)));  // for loads and stores anywhere
+inline vf loadu(const float* p) { return *reinterpret_cast<const vf_unaligned*>(p); }
+inline void storeu(float* p, vf v) { *reinterpret_cast<vf_unaligned*>(p) = v; }
+inline vf splat(float x) {  // one broadcast (0 + x would add: it is not x for x = -0)
+  return vf{x, x, x, x, x, x, x, x, x, x, x, x, x, x, x, x};
+}
+
+// Running max over the k neighbours of row i for NV * 16 columns starting at q0, in registers (acc; the
+// arg-max neighbour in arg): the support directions are loaded once per block, not once per neighbour.
+// Ties keep the first neighbour.
+template <int NV, bool kFeats, bool kArgmax>
+__attribute__((always_inline)) inline void block_max(const float* d, const int64_t* nb, int64_t k,
+                                                     const float* kernel, const float* feats, int64_t sc,
+                                                     int64_t q0, vf (&acc)[NV], vf (&arg)[NV]) {
+  vf w0[NV], w1[NV], w2[NV];
+  for (int v = 0; v < NV; ++v) {
+    w0[v] = loadu(kernel + q0 + v * kLanes);
+    w1[v] = loadu(kernel + sc + q0 + v * kLanes);
+    w2[v] = loadu(kernel + 2 * sc + q0 + v * kLanes);
+  }
+  const vf zero = splat(0.0f);
+  // theta of neighbour j for the block's vector v (ReLU'd and times the gathered feature for graph convs)
+  auto value = [&](int64_t j, const vf& b0, const vf& b1, const vf& b2, int v) {
+    vf t = b0 * w0[v] + b1 * w1[v] + b2 * w2[v];
+    if (kFeats) t = (t > zero ? t : zero) * loadu(feats + nb[j] * sc + q0 + v * kLanes);
+    return t;
+  };
+  {  // neighbour 0 initialises the accumulators (outside the loop, so they stay in registers)
+    const vf b0 = splat(d[0]), b1 = splat(d[1]), b2 = splat(d[2]);
+    for (int v = 0; v < NV; ++v) {
+      acc[v] = value(0, b0, b1, b2, v);
+      if (kArgmax) arg[v] = zero;
     }
   }
+  for (int64_t j = 1; j < k; ++j) {
+    const vf b0 = splat(d[3 * j]), b1 = splat(d[3 * j + 1]), b2 = splat(d[3 * j + 2]);
+    const vf jv = splat(static_cast<float>(j));
+    for (int v = 0; v < NV; ++v) {
+      const vf t = value(j, b0, b1, b2, v);
+      const auto greater = t > acc[v];
+      acc[v] = greater ? t : acc[v];
+      if (kArgmax) arg[v] = greater ? jv : arg[v];
+    }
+  }
+}
+
+constexpr int64_t kPrefetchRows = 2;
+
+struct Problem {
+  const float* dirs;     // (R, k, 3)
+  const float* kernel;   // (3, S*C)
+  const float* feats;    // (R, S*C) or nullptr (surface conv)
+  const int64_t* nbr;    // (R, k) global rows
+  float* out;            // (R, C)
+  uint8_t* argmax;       // (R, S*C) or nullptr
+  int64_t k, s, c;
+};
+
+// out[rows, c0 : c0 + NV*16] = sum_s max_j ..., support after support (in support order). A task's working
+// set is one column block of its object's feature rows (1028 rows x 64 columns: 256 KiB), which stays in
+// the core's L2 cache while every row gathers its neighbours from it; whole rows (3.5 KiB each at paper
+// widths) would not, and the gathers would run at L3 bandwidth.
+template <int NV, bool kFeats, bool kArgmax>
+void column_block(const Problem& p, int64_t row_begin, int64_t row_end, int64_t c0) {
+  const int64_t sc = p.s * p.c;
+  const vf zero = splat(0.0f);
+  for (int64_t si = 0; si < p.s; ++si) {
+    const int64_t q0 = si * p.c + c0;
+    for (int64_t i = row_begin; i < row_end; ++i) {
+      if (kFeats && i + kPrefetchRows < row_end) {
+        // The gathered rows miss L1 (the block's rows do not fit it): ask for a later row's in advance.
+        const int64_t* next = p.nbr + (i + kPrefetchRows) * p.k;
+        for (int64_t j = 0; j < p.k; ++j)
+          for (int v = 0; v < NV; ++v) __builtin_prefetch(p.feats + next[j] * sc + q0 + v * kLanes);
+      }
+      vf acc[NV], arg[NV];
+      block_max<NV, kFeats, kArgmax>(p.dirs + i * p.k * 3, p.nbr + i * p.k, p.k, p.kernel, p.feats, sc, q0, acc,
+                                     arg);
+      float* o = p.out + i * p.c + c0;
+      for (int v = 0; v < NV; ++v) {
+        const vf x = kFeats ? acc[v] : (acc[v] > zero ? acc[v] : zero);  // surface conv: ReLU after the max
+        storeu(o + v * kLanes, si == 0 ? x : loadu(o + v * kLanes) + x);
+      }
+      if (kArgmax) {
+        float which[NV * kLanes];
+        for (int v = 0; v < NV; ++v) storeu(which + v * kLanes, arg[v]);
+        uint8_t* m = p.argmax + i * sc + q0;
+        for (int64_t l = 0; l < NV * kLanes; ++l) m[l] = static_cast<uint8_t>(which[l]);
+      }
+    }
+  }
+}
+
+// The same for the last C % 16 columns, one at a time.
+template <bool kFeats, bool kArgmax>
+void column_tail(const Problem& p, int64_t row_begin, int64_t row_end, int64_t c0) {
+  const int64_t sc = p.s * p.c;
+  for (int64_t si = 0; si < p.s; ++si) {
+    for (int64_t i = row_begin; i < row_end; ++i) {
+      const float* d = p.dirs + i * p.k * 3;
+      for (int64_t q = si * p.c + c0; q < (si + 1) * p.c; ++q) {
+        float best = 0.0f;
+        int64_t which = 0;
+        for (int64_t j = 0; j < p.k; ++j) {
+          float t = d[3 * j] * p.kernel[q] + d[3 * j + 1] * p.kernel[sc + q] + d[3 * j + 2] * p.kernel[2 * sc + q];
+          if (kFeats) t = std::max(t, 0.0f) * p.feats[p.nbr[i * p.k + j] * sc + q];
+          if (j == 0 || t > best) best = t, which = j;
+        }
+        const float x = kFeats ? best : std::max(best, 0.0f);
+        float& o = p.out[i * p.c + q - si * p.c];
+        o = si == 0 ? x : o + x;
+        if (kArgmax) p.argmax[i * sc + q] = static_cast<uint8_t>(which);
+      }
+    }
+  }
+}
+
+// Column blocks of [0, C): 64 wide, then 16 wide, then the rest (width 0 stands for the scalar tail).
+std::vector<std::pair<int64_t, int>> column_blocks(int64_t c) {
+  std::vector<std::pair<int64_t, int>> blocks;
+  int64_t c0 = 0;
+  for (; c0 + kWideVectors * kLanes <= c; c0 += kWideVectors * kLanes) blocks.emplace_back(c0, kWideVectors);
+  for (; c0 + kLanes <= c; c0 += kLanes) blocks.emplace_back(c0, 1);
+  if (c0 < c) blocks.emplace_back(c0, 0);
+  return blocks;
+}
+
+template <bool kFeats, bool kArgmax>
+void run_task(const Problem& p, int64_t row_begin, int64_t row_end, std::pair<int64_t, int> block) {
+  if (block.second == kWideVectors) column_block<kWideVectors, kFeats, kArgmax>(p, row_begin, row_end, block.first);
+  else if (block.second == 1) column_block<1, kFeats, kArgmax>(p, row_begin, row_end, block.first);
+  else column_tail<kFeats, kArgmax>(p, row_begin, row_end, block.first);
 }
 
 void check_inputs(const torch::Tensor& dirs, const torch::Tensor& kernel, const torch::Tensor& feats,
@@ -91,26 +186,31 @@ void check_inputs(const torch::Tensor& dirs, const torch::Tensor& kernel, const 
 
 }  // namespace
 
-// Returns (out (R, C), argmax (R, S*C) uint8 or an empty tensor when save_argmax is false).
+// Returns (out (R, C), argmax (R, S*C) uint8 or an empty tensor when save_argmax is false). Tasks are
+// (object, column block) pairs, run in parallel: each object's neighbours are rows of that object.
 std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor kernel, torch::Tensor feats,
-                                               torch::Tensor nbr, int64_t s, bool save_argmax) {
+                                               torch::Tensor nbr, int64_t s, bool save_argmax,
+                                               int64_t rows_per_object) {
   check_inputs(dirs, kernel, feats, nbr, s);
   const int64_t r = dirs.size(0), k = dirs.size(1), sc = kernel.size(1), c = sc / s;
+  TORCH_CHECK(rows_per_object >= 1 && r % rows_per_object == 0, "support_max: rows must be whole objects");
   const bool has_feats = feats.numel() > 0;
   auto out = torch::empty({r, c}, dirs.options());
   auto argmax = torch::empty({save_argmax ? r : 0, sc}, dirs.options().dtype(torch::kByte));
-  const float* dp = dirs.data_ptr<float>();
-  const float* kp = kernel.data_ptr<float>();
-  const float* fp = has_feats ? feats.data_ptr<float>() : nullptr;
-  const int64_t* np = nbr.data_ptr<int64_t>();
-  float* op = out.data_ptr<float>();
-  uint8_t* ap = save_argmax ? argmax.data_ptr<uint8_t>() : nullptr;
-  const int64_t grain = std::max<int64_t>(1, 32768 / std::max<int64_t>(1, k * sc));
-  at::parallel_for(0, r, grain, [&](int64_t begin, int64_t end) {
-    if (has_feats && save_argmax) forward_rows<true, true>(dp, kp, fp, np, op, ap, begin, end, k, s, c);
-    else if (has_feats) forward_rows<true, false>(dp, kp, fp, np, op, ap, begin, end, k, s, c);
-    else if (save_argmax) forward_rows<false, true>(dp, kp, fp, np, op, ap, begin, end, k, s, c);
-    else forward_rows<false, false>(dp, kp, fp, np, op, ap, begin, end, k, s, c);
+  const Problem p{dirs.data_ptr<float>(), kernel.data_ptr<float>(), has_feats ? feats.data_ptr<float>() : nullptr,
+                  nbr.data_ptr<int64_t>(), out.data_ptr<float>(),
+                  save_argmax ? argmax.data_ptr<uint8_t>() : nullptr, k, s, c};
+  const auto blocks = column_blocks(c);
+  const int64_t per_object = static_cast<int64_t>(blocks.size());
+  at::parallel_for(0, r / rows_per_object * per_object, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t task = begin; task < end; ++task) {
+      const int64_t row0 = task / per_object * rows_per_object, row1 = row0 + rows_per_object;
+      const auto block = blocks[task % per_object];
+      if (has_feats && save_argmax) run_task<true, true>(p, row0, row1, block);
+      else if (has_feats) run_task<true, false>(p, row0, row1, block);
+      else if (save_argmax) run_task<false, true>(p, row0, row1, block);
+      else run_task<false, false>(p, row0, row1, block);
+    }
   });
   return {out, argmax};
 }
