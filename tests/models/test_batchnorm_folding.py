@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fsnet.models.components.batchnorm_folding import fold_batchnorms_, linear_bn
+from fsnet.models.components.batchnorm_folding import fold_batchnorms_, fold_into_linear, linear_bn, linear_bn_max
 from fsnet.models.components.fsnet_net import FSNet
 from fsnet.models.components.pointnet import PointMLP
 
@@ -28,6 +28,20 @@ def test_batchnorm_folding_equals_batchnorm_in_eval_only():
     for train in (False, True):
         lin.train(train), bn.train(train)
         assert torch.allclose(linear_bn(x, lin, bn), bn(lin(x)), atol=1e-5)
+
+
+def test_linear_bn_max_is_the_max_over_points_of_linear_bn():
+    # Eval mode and a folded-away norm add the bias after the max; training mode cannot (batch statistics).
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(3 * 10, 5, generator=g)
+    for train in (True, False):
+        lin, bn = torch.nn.Linear(5, 4), torch.nn.BatchNorm1d(4)
+        _randomise_statistics(bn)  # negative BatchNorm scales: the max of the output, not of x W^T
+        lin.train(train), bn.train(train)
+        want = bn(lin(x)).view(3, 10, 4).amax(dim=1)
+        assert torch.allclose(linear_bn_max(x, lin, bn, 10), want, atol=1e-5)
+    identity = fold_into_linear(lin, bn)
+    assert torch.allclose(linear_bn_max(x, lin, identity, 10), want, atol=1e-5)
 
 
 def test_fold_batchnorms_replaces_the_norms_and_keeps_the_outputs():

@@ -317,8 +317,12 @@ def test_project_equals_dense_matmul():
     for m in (5, 20, 300):  # fewer points than level 2 / between / more than level 0
         idx = torch.randint(0, 128, (2, m), generator=torch.Generator().manual_seed(m))
         got = out.project([w1, w2], idx, [bias, None])
+        assert got[0].requires_grad  # the encoder's features carry gradients: the concatenating path
         assert torch.allclose(got[0], out.dense(idx) @ w1.t() + bias[:, None], atol=1e-10)
         assert torch.allclose(got[1], out.dense(idx) @ w2.t(), atol=1e-10)
+        with torch.no_grad():  # inference writes the tables in place
+            fast = out.project([w1, w2], idx, [bias, None])
+        assert all(torch.allclose(a, b, atol=1e-12) for a, b in zip(fast, got, strict=True))
     with pytest.raises(ValueError, match="expected weight"):
         out.project(w1[:, :-1])
 
