@@ -435,7 +435,8 @@ def support_max(
     flat_nbr = _flat_index(neighbors, n).reshape(b * n, k)
     dirs = directions.detach().reshape(b * n, k, 3)
     if _use_native(backend, dirs, kernel, feats):
-        # The kernel keeps its working set in L1 whatever the point order, so ``order`` is not needed.
+        # The kernel works on one column block of an object at a time, which stays in cache whatever the
+        # point order, so ``order`` is not needed.
         return NativeSupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, n).view(b, n, -1)
     if order is not None:
         if order.shape != (b, n):

@@ -4,9 +4,10 @@
 //   theta_ijs = <d_ij, kernel[:, sc]>
 //   graph conv:   out[i, c] = sum_s max_j ReLU(theta) * feats[nbr_ij, sc]
 //   surface conv: out[i, c] = sum_s ReLU(max_j theta)
-// Per row, the running max over the neighbours is kept in registers, up to 64 columns at a time, instead of
-// materialising the (rows, k, S*C) tensor. Training saves the arg-max neighbour (uint8) per (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
-// Rows are processed in parallel with ATen's intra-op pool (torch.set_num_threads applies).
+// The running max over a row's neighbours is kept in registers, up to 64 columns at a time, instead of
+// materialising the (rows, k, S*C) tensor. Work is split into (object, column block) tasks, run in parallel
+// on ATen's intra-op pool (torch.set_num_threads applies). Training saves the arg-max neighbour (uint8) per
+// (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
 
 #include "gcn3d_kernels.h"
 
@@ -88,10 +89,10 @@ struct Problem {
   int64_t k, s, c;
 };
 
-// out[rows, c0 : c0 + NV*16] = sum_s max_j ..., support after support (in support order). A task's working
-// set is one column block of its object's feature rows (1028 rows x 64 columns: 256 KiB), which stays in
-// the core's L2 cache while every row gathers its neighbours from it; whole rows (3.5 KiB each at paper
-// widths) would not, and the gathers would run at L3 bandwidth.
+// out[rows, c0 : c0 + NV*16] = sum_s max_j ..., support after support (in support order). A task reads one
+// column block of its object's feature rows per support (1028 x 64 floats, 256 KiB at paper widths). The
+// graph convolutions stay bound by these gathers (about 35 GB/s on the 2-core machine), the surface
+// convolution, which has none, by arithmetic.
 template <int NV, bool kFeats, bool kArgmax>
 void column_block(const Problem& p, int64_t row_begin, int64_t row_end, int64_t c0) {
   const int64_t sc = p.s * p.c;
