@@ -107,6 +107,34 @@ def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_older(make_cfg,
     assert torch.load(ck / "epoch_000.ckpt", weights_only=True)["epoch"] == 0
 
 
+def test_the_test_after_training_uses_the_checkpoint_test_ckpt_names(make_cfg, tmp_path, monkeypatch):
+    # As above, the best checkpoint is epoch 0 and last.ckpt epoch 1. A spy on Trainer.test records what it
+    # gets (a few steps of the tiny model score 0 everywhere, so the results cannot tell the weights apart).
+    import lightning as L
+
+    seen, real_test = {}, L.Trainer.test
+
+    def spy(self, model, *args, ckpt_path=None, **kwargs):
+        seen.update(ckpt_path=ckpt_path, weights={k: v.clone() for k, v in model.state_dict().items()})
+        return real_test(self, model, *args, ckpt_path=ckpt_path, **kwargs)
+
+    monkeypatch.setattr(L.Trainer, "test", spy)
+
+    def run(tag, *extra):
+        ck = tmp_path / tag
+        train(make_cfg(*SHORT[:-1], "callbacks.model_checkpoint.monitor=step", "callbacks.model_checkpoint.mode=min",
+                       f"callbacks.model_checkpoint.dirpath={ck}", *extra))
+        return ck
+
+    ck = run("best")
+    assert Path(seen["ckpt_path"]) == ck / "epoch_000.ckpt"
+    ck = run("last", "test_ckpt=last")
+    final = torch.load(ck / "last.ckpt", weights_only=True)["state_dict"]
+    assert seen["ckpt_path"] is None and all(torch.equal(seen["weights"][k], final[k]) for k in final)
+    with pytest.raises(ValueError, match="test_ckpt"):
+        run("bad", "test_ckpt=final")
+
+
 def test_rng_states_come_back_when_a_fit_loads_the_checkpoint_only():
     import random
     from types import SimpleNamespace

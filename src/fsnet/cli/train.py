@@ -68,11 +68,26 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if cfg.train:
         trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     if cfg.test:
-        # After training the best checkpoint (else the last weights); without training ckpt_path's weights.
-        best = getattr(trainer.checkpoint_callback, "best_model_path", "") if cfg.train else cfg.get("ckpt_path")
-        trainer.test(model, datamodule=datamodule, ckpt_path=best or None, verbose=False)
+        trainer.test(model, datamodule=datamodule, ckpt_path=test_checkpoint(cfg, trainer), verbose=False)
         print("\n" + model.format_results("test"))
     return model.last_results
+
+
+TEST_CHECKPOINTS = ("best", "last")
+
+
+def test_checkpoint(cfg: DictConfig, trainer) -> str | None:
+    """The weights the test uses: without training ``ckpt_path``'s; after training the best checkpoint by the
+    monitored metric (``test_ckpt=best``; the final weights when there is none) or the final weights
+    (``test_ckpt=last``). None means the weights in memory, the final ones."""
+    if not cfg.train:
+        return cfg.get("ckpt_path")
+    which = cfg.get("test_ckpt", "best")
+    if which not in TEST_CHECKPOINTS:
+        raise ValueError(f"test_ckpt: expected one of {TEST_CHECKPOINTS}, got {which!r}")
+    if which == "last":
+        return None
+    return getattr(trainer.checkpoint_callback, "best_model_path", "") or None
 
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")

@@ -16,7 +16,8 @@ defaults:
 task_name: train
 seed: 42
 train: true
-test: true                  # evaluate the best (else last) checkpoint on the test split after training
+test: true                  # evaluate on the test split after training (the weights test_ckpt names)
+test_ckpt: best             # best: the best checkpoint by the monitored metric (else the final weights); last: the final weights
 ckpt_path: null             # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
 generate_data: true         # generate the synthetic default with fsnet-synth's config when data.root is missing
 synth_preset: demo          # preset of conf/preset/ used for that generation
