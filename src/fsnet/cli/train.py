@@ -68,7 +68,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if cfg.train:
         trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     if cfg.test:
-        trainer.test(model, datamodule=datamodule, ckpt_path=test_checkpoint(cfg, trainer), verbose=False)
+        trainer.test(model, datamodule=datamodule, ckpt_path=checkpoint_to_test(cfg, trainer), verbose=False)
         print("\n" + model.format_results("test"))
     return model.last_results
 
@@ -76,7 +76,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 TEST_CHECKPOINTS = ("best", "last")
 
 
-def test_checkpoint(cfg: DictConfig, trainer) -> str | None:
+def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
     """The weights the test uses: without training ``ckpt_path``'s; after training the best checkpoint by the
     monitored metric (``test_ckpt=best``; the final weights when there is none) or the final weights
     (``test_ckpt=last``). None means the weights in memory, the final ones."""

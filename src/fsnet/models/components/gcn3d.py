@@ -588,7 +588,8 @@ def _stacked_projections(tabled: list, weight: Tensor, bias: Tensor | None) -> T
     """
     blocks = [(x.reshape(-1, x.shape[-1]), weight[:, col : col + x.shape[-1]].t()) for x, col, _ in tabled]
     tail = [] if bias is None else [bias]
-    if torch.is_grad_enabled() and (weight.requires_grad or any(x.requires_grad for x, _ in blocks)):
+    needs_grad = weight.requires_grad or (bias is not None and bias.requires_grad)
+    if torch.is_grad_enabled() and (needs_grad or any(x.requires_grad for x, _ in blocks)):
         return torch.cat([x @ w_t for x, w_t in blocks] + tail)
     rows = sum(x.shape[0] for x, _ in blocks) + sum(t.shape[0] for t in tail)
     table = weight.new_empty(rows, weight.shape[0])
