@@ -2,9 +2,9 @@
 // (fsnet.models.components.gcn3d.knn), and the nearest reference point of every query point
 // (fsnet.models.components.gcn3d.nearest_index, for nearest upsampling). Per point: all squared distances in
 // one vectorised pass over the cloud's coordinates stored as x, y, z rows (exact differences, no
-// |a|^2 + |b|^2 - 2ab cancellation), then kNN keeps the k best in a sorted list, looking only at the
-// distances below a bound of the k-th best found beforehand, 16 at a time; nearest takes the first minimum. Equal distances
-// keep the lower index first. Points are processed in parallel on ATen's intra-op pool.
+// |a|^2 + |b|^2 - 2ab cancellation). Then kNN keeps the k best in a sorted list, looking only at the
+// distances below a bound of the k-th best found beforehand, 16 at a time; nearest takes the first minimum.
+// Equal distances keep the lower index first. Points are processed in parallel on ATen's intra-op pool.
 
 #include "gcn3d_kernels.h"
 
