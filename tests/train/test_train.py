@@ -133,6 +133,7 @@ def test_the_test_after_training_uses_the_checkpoint_test_ckpt_names(make_cfg, t
     assert seen["ckpt_path"] is None and all(torch.equal(seen["weights"][k], final[k]) for k in final)
     with pytest.raises(ValueError, match="test_ckpt"):
         run("bad", "test_ckpt=final")
+    assert not (tmp_path / "bad").exists()  # refused before training, not after it
 
 
 def test_rng_states_come_back_when_a_fit_loads_the_checkpoint_only():

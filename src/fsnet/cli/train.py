@@ -49,11 +49,17 @@ def ensure_data(cfg: DictConfig) -> None:
     generate_dataset(OmegaConf.create(synth))
 
 
+TEST_CHECKPOINTS = ("best", "last")
+
+
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Fit (optionally resuming) and test; returns the module's last validation/test results."""
     import lightning as L
     from hydra.utils import instantiate
 
+    test_ckpt = cfg.get("test_ckpt", "best")
+    if test_ckpt not in TEST_CHECKPOINTS:  # before the training, not after it
+        raise ValueError(f"test_ckpt: expected one of {TEST_CHECKPOINTS}, got {test_ckpt!r}")
     if cfg.get("retain_freed_memory", False):
         from fsnet.utils.allocator import retain_freed_memory
 
@@ -73,19 +79,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     return model.last_results
 
 
-TEST_CHECKPOINTS = ("best", "last")
-
-
 def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
     """The weights the test uses: without training ``ckpt_path``'s; after training the best checkpoint by the
     monitored metric (``test_ckpt=best``; the final weights when there is none) or the final weights
     (``test_ckpt=last``). None means the weights in memory, the final ones."""
     if not cfg.train:
         return cfg.get("ckpt_path")
-    which = cfg.get("test_ckpt", "best")
-    if which not in TEST_CHECKPOINTS:
-        raise ValueError(f"test_ckpt: expected one of {TEST_CHECKPOINTS}, got {which!r}")
-    if which == "last":
+    if cfg.get("test_ckpt", "best") == "last":
         return None
     return getattr(trainer.checkpoint_callback, "best_model_path", "") or None
 
