@@ -15,6 +15,14 @@ the faster), the network's FLOPs (:func:`fsnet.utils.timing.count_flops`, matrix
 time per object at batch 1 and 32 and a training step (forward + backward + Adam) at batch 32 for the
 formulations, and prints the headline last.
 
+FLOPs. The native kernels compute some matrix products fused, where the FLOP counter cannot see them: the
+3DGC direction-support products (``directions @ kernel``, 3 multiply-adds per neighbour and support column)
+and the kNN and nearest-point distances. The same network in torch ops runs them as matmuls, so its count
+is the network's (about 4 % more than the native run shows); the implied times use it. The headline's ratios
+(deployment form, retained heap) pair every forward with a GEMM-rate measurement just before it
+(:func:`fsnet.utils.timing.time_against_matmul`): this machine's rate drifts by tens of percent within
+minutes. The time the deployment form spends in matrix products alone (``torch.profiler``) is printed too.
+
 Usage::
 
     python experiments/bench_shape_net.py            # paper widths, 1028 points, 2 threads
@@ -33,7 +41,7 @@ from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
 from fsnet.models.components.gcn3d_native import native_kernel_error
 from fsnet.utils.allocator import retain_freed_memory
-from fsnet.utils.timing import count_flops, matmul_rate, time_call
+from fsnet.utils.timing import count_flops, matmul_rate, matmul_seconds, time_against_matmul, time_call
 
 # ------------------------------------------------------------------------------ straightforward network
 
@@ -166,14 +174,15 @@ def main(argv: list[str] | None = None) -> None:
         )
         print(f"max |fast - {name}| over outputs: {diff:.2e}")
 
-    # FLOPs per object (forward, eval).
+    # FLOPs per object (forward, eval), counted on the torch-ops runs (see the module docstring).
     pts1, cat1, _ = _inputs(1, args.points, 2)
     with torch.no_grad():
-        flops_fast = count_flops(lambda: model(pts1, cat1))
-        flops_ref = count_flops(lambda: straightforward_forward(model, pts1, cat1))
+        flops_seen = count_flops(lambda: model(pts1, cat1))  # the products outside the native kernels
+        flops_fast = count_flops(lambda: torch_ops(pts1, cat1))
+        flops_ref = count_flops(lambda: straightforward_forward(torch_ops, pts1, cat1))
     print(
-        f"forward FLOPs per object (matmuls): fast {flops_fast / 1e9:.2f} G, "
-        f"straightforward {flops_ref / 1e9:.2f} G"
+        f"forward FLOPs per object (matrix products): fast {flops_fast / 1e9:.2f} G (of which "
+        f"{flops_seen / 1e9:.2f} G outside the native kernels), straightforward {flops_ref / 1e9:.2f} G"
     )
 
     results = {}
@@ -222,6 +231,7 @@ def main(argv: list[str] | None = None) -> None:
     # Same fast forward once glibc keeps freed memory (fsnet-train's default, fsnet.utils.allocator): the
     # batch-32 activations are larger than malloc's mmap threshold and page-fault afresh on every call. The
     # deployment form (FSNet.fused_for_inference: head BatchNorms folded once) drops the per-call fold.
+    # Each forward is paired with a GEMM-rate measurement just before it (time_against_matmul).
     applied = retain_freed_memory()
     model.eval()
     deployed = model.fused_for_inference()
@@ -230,14 +240,24 @@ def main(argv: list[str] | None = None) -> None:
         for batch in (1, args.batch):
             pts, cat, _ = _inputs(batch, args.points, 3)
             for name, net in (("fast", model), ("deployment form", deployed)):
-                time_call(lambda net=net, p=pts, c=cat: net(p, c), 2)  # let the heap settle
-                med, best = (t / batch for t in time_call(lambda net=net, p=pts, c=cat: net(p, c), reps))
-                retained[(name, batch)] = med
+                fwd = lambda net=net, p=pts, c=cat: net(p, c)  # noqa: E731
+                paired = time_against_matmul(fwd, flops_fast * batch, 2 * reps + 1, warmup=2)
+                retained[(name, batch)] = paired
                 print(
                     f"forward batch {batch:2d} {name}, retained heap{'' if applied else ' (NOT applied)'}: "
-                    f"{med * 1e3:7.1f} ms/object (min {best * 1e3:6.1f}), {flops_fast / med / 1e9 / rate:4.0%} "
-                    f"of the matmul rate, {med / implied:5.2f}x the implied time"
+                    f"{paired.median / batch * 1e3:7.1f} ms/object (min {paired.best / batch * 1e3:6.1f}), "
+                    f"{paired.median_ratio:5.2f}x the implied time at the rate measured next to it "
+                    f"(min {paired.best_ratio:4.2f})"
                 )
+            # Where the rest of the gap is: the matrix products alone, against their own FLOPs.
+            rate_now = matmul_rate(repeats=3)
+            products = matmul_seconds(lambda p=pts, c=cat: deployed(p, c)) / batch
+            print(
+                f"forward batch {batch:2d} deployment form: matrix products {products * 1e3:6.1f} ms/object = "
+                f"{products / (flops_seen / (rate_now * 1e9)):4.2f}x the time their {flops_seen / 1e9:.2f} "
+                f"GFLOP imply at {rate_now:.0f} GFLOP/s; everything else "
+                f"{(retained[('deployment form', batch)].median / batch - products) * 1e3:5.1f} ms/object"
+            )
     # The machine's matmul rate drifts (190-290 GFLOP/s seen): measure it again and judge every ratio by
     # the faster of the two measurements, which can only make the ratios worse.
     rate_end = matmul_rate(repeats=reps + 2)
@@ -265,9 +285,9 @@ def main(argv: list[str] | None = None) -> None:
         f"{t_ref * b_fast / b_ref:.2f} s straightforward{scaled} = {step_ratio:.1f}x faster; forward "
         f"{results[('fast', 1)] * 1e3:.1f} ms/object at batch 1 = {results[('fast', 1)] / implied:.2f}x the "
         f"{implied * 1e3:.1f} ms its {flops_fast / 1e9:.2f} GFLOP imply at {rate:.0f} GFLOP/s "
-        f"({args.threads} threads, medians); deployment form with the retained heap "
-        f"{retained[('deployment form', 1)] / implied:.2f}x at batch 1, "
-        f"{retained[('deployment form', args.batch)] / implied:.2f}x at batch {args.batch} (target 1.5x)"
+        f"({args.threads} threads, medians); deployment form with the retained heap, paired with the GEMM "
+        f"rate: {retained[('deployment form', 1)].median_ratio:.2f}x at batch 1, "
+        f"{retained[('deployment form', args.batch)].median_ratio:.2f}x at batch {args.batch} (target 1.5x)"
     )
 
 if __name__ == "__main__":

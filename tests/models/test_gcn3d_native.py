@@ -32,16 +32,22 @@ def test_native_matches_the_float64_torch_formulation_values_and_grads(with_feat
     # only the kernel's scalar column loop; 93 = 64 + 16 + 13 runs its wide block, a 16-column block and it.
     b, n, k, s = 3, 50, 6, 3
     nbr, d, g = _graph(b, n, k, seed=1)
+    # With features, also the graph conv's centre term, which the kernel adds on the fly.
     kernel = torch.nn.functional.normalize(torch.randn(3, s * c, generator=g), dim=0).requires_grad_()
-    feats = torch.randn(b, n, s * c, generator=g).requires_grad_() if with_features else None
-    inputs = [kernel] + ([feats] if with_features else [])
+    inputs = [kernel]
+    if with_features:
+        inputs += [torch.randn(b, n, s * c, generator=g), torch.randn(b, n, c, generator=g)]
+    inputs = [t.requires_grad_() for t in inputs]
+
+    def run(kernel, feats=None, centre=None, **kw):
+        return support_max(d.to(kernel.dtype), kernel, nbr, s, feats, centre=centre, **kw)
+
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        got = support_max(d, kernel, nbr, s, feats, backend="native")
+        got = run(*inputs, backend="native")
         ref_inputs = [t.detach().double().requires_grad_() for t in inputs]
-        want = support_max(d.double(), ref_inputs[0], nbr, s, ref_inputs[1] if with_features else None,
-                           backend="torch")  # fmt: skip
+        want = run(*ref_inputs, backend="torch")
         assert torch.allclose(got.double(), want, atol=1e-5)
         grad_out = torch.randn(got.shape, generator=g)
         for a, w in zip(
@@ -110,6 +116,57 @@ def test_network_outputs_and_gradients_equal_across_backends(train):
     for a, b in zip(grads["native"], grads["torch"], strict=True):
         # float32 rounding, amplified by batch statistics over 3 objects: 1e-3 of the largest gradient
         assert torch.allclose(a, b, atol=2e-3 * max(1.0, b.abs().max().item())), (a - b).abs().max()
+
+
+def test_network_inference_without_autograd_equals_across_backends():
+    # Without autograd the native backend fuses the heads' gathers (the deployment copy too).
+    g = torch.Generator().manual_seed(4)
+    pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    cat = torch.randint(0, 6, (3,), generator=g)
+    outs = {}
+    with torch.no_grad():
+        for backend in ("native", "torch"):
+            model = _tiny(backend).eval()
+            outs[backend], outs[backend + " deployed"] = model(pts, cat), model.fused_for_inference()(pts, cat)
+    for name in ("native", "native deployed", "torch deployed"):
+        for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
+            assert torch.allclose(outs[name][k], outs["torch"][k], atol=1e-4), (name, k)
+
+
+@pytest.mark.parametrize("relu", [False, True])
+def test_native_gather_sum_adds_the_gathered_rows_in_place(relu):
+    g = torch.Generator().manual_seed(9)
+    out, table = torch.randn(40, 37, generator=g), torch.randn(11, 37, generator=g)  # 37: a scalar tail
+    index = torch.randint(0, 11, (40, 3), generator=g)
+    want = out + torch.nn.functional.embedding_bag(index, table, mode="sum")
+    got = gcn3d_native.native_gather_sum_(out, table, index, relu)
+    assert got is out
+    assert torch.allclose(out, want.clamp_min(0) if relu else want, atol=1e-6)
+    before = out.clone()
+    with pytest.raises(RuntimeError, match="out of range"):
+        gcn3d_native.native_gather_sum_(out, table, index.clone().fill_(11), relu)
+    assert torch.equal(out, before)  # checked before anything is written
+
+
+@pytest.mark.parametrize("index_points", [None, 100])
+def test_project_with_relu_fuses_at_inference_and_agrees(index_points):
+    # float32, native kernels: without autograd the gathered sum and the ReLU run in the fused kernel.
+    enc = FSNet.tiny().encoder.eval()
+    g = torch.Generator().manual_seed(10)
+    feats = enc(torch.randn(2, 128, 3, generator=g))
+    w, bias = torch.randn(9, feats.channels, generator=g), torch.randn(2, 9, generator=g)
+    idx = None if index_points is None else torch.randint(0, 128, (2, index_points), generator=g)
+    want = torch.relu(feats.dense(idx) @ w.t() + bias[:, None])
+    calls = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("fsnet.models.components.gcn3d.native_gather_sum_",
+                   lambda *a: calls.append(1) or gcn3d_native.native_gather_sum_(*a))  # fmt: skip
+        with torch.no_grad():
+            fused = feats.project(w, idx, bias, relu=True)
+        assert calls, "the fused kernel was not used"
+        autograd = feats.project(w, idx, bias, relu=True)  # the features carry gradients: torch ops
+        assert len(calls) == 1
+    assert torch.allclose(fused, want, atol=1e-4) and torch.allclose(autograd, want, atol=1e-4)
 
 
 @pytest.mark.parametrize("threads", [1, 2])

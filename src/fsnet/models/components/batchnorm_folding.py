@@ -44,6 +44,12 @@ def linear_params(linear: nn.Module, bn: nn.Module) -> tuple[Tensor, Tensor]:
     return weight * scale.view(-1, *[1] * (weight.dim() - 1)), bias * scale + shift
 
 
+def is_folded(bn: nn.Module) -> bool:
+    """Whether :func:`linear_params` already gives ``bn(linear(x))``: ``bn`` :func:`folds` now or was folded
+    away for good (``nn.Identity``)."""
+    return folds(bn) or isinstance(bn, nn.Identity)
+
+
 def normalize_unfolded(bn: nn.Module, h: Tensor) -> Tensor:
     """``bn(h)`` for h (R, C) unless :func:`linear_params` already folded it in (then h unchanged)."""
     return h if folds(bn) else bn(h)
@@ -61,7 +67,7 @@ def linear_bn_max(x: Tensor, linear: nn.Linear, bn: nn.Module, points: int) -> T
     after the max (``max_p (y_p + b) = max_p y_p + b``): the matmul writes its output without first copying
     the bias into it, and the addition runs on B rows instead of B * points.
     """
-    if folds(bn) or isinstance(bn, nn.Identity):
+    if is_folded(bn):
         weight, bias = linear_params(linear, bn)
         return (x @ weight.t()).view(-1, points, weight.shape[0]).amax(dim=1) + bias
     y = linear_bn(x, linear, bn)

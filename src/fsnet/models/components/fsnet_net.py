@@ -24,7 +24,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.constants import NUM_CATEGORIES
-from fsnet.models.components.batchnorm_folding import fold_batchnorms_, linear_params, normalize_unfolded
+from fsnet.models.components.batchnorm_folding import (
+    fold_batchnorms_,
+    is_folded,
+    linear_params,
+    normalize_unfolded,
+)
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, gather_points
 from fsnet.models.components.pointnet import PointMLP, PointNetEncoder, ResidualPointNet
 from fsnet.models.components.rotation_heads import RotationHead
@@ -96,9 +101,11 @@ class SegReconHead(nn.Module):
         self.rest = PointMLP(widths[0], widths[1:]) if len(widths) > 1 else None
         self.out = nn.Linear(widths[-1], 5)
 
-    def _from_first(self, h: Tensor) -> tuple[Tensor, Tensor]:
+    def _from_first(self, h: Tensor, activated: bool = False) -> tuple[Tensor, Tensor]:
+        """Everything after the first linear map; ``activated``: h is already ReLU(BN(.))."""
         b, n, _ = h.shape
-        h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * n, -1)), inplace=True).view(b, n, -1)
+        if not activated:
+            h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * n, -1)), inplace=True).view(b, n, -1)
         if self.rest is not None:
             h = self.rest(h)
         out = self.out(h)
@@ -113,7 +120,10 @@ class SegReconHead(nn.Module):
         w, b = linear_params(self.first, self.first_norm)
         per_object = torch.cat([features.global_feature, one_hot.to(w.dtype)], dim=1)
         bias = torch.addmm(b, per_object, w[:, self.point_dim :].t())
-        return self._from_first(features.project(w[:, : self.point_dim], biases=bias))
+        # With the BatchNorm in the weights, the ReLU goes with the projection (fused there at inference).
+        folded = is_folded(self.first_norm)
+        h = features.project(w[:, : self.point_dim], biases=bias, relu=folded)
+        return self._from_first(h, activated=folded)
 
     def forward_dense(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Straightforward path on x: (B, N, point_dim + global_dim + num_categories)."""

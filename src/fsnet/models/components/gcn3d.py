@@ -43,6 +43,7 @@ from torch import Tensor, nn
 from fsnet.models.components.gcn3d_native import (
     NativeSupportMax,
     native_applicable,
+    native_gather_sum_,
     native_kernel,
     native_kernel_error,
     native_knn,
@@ -395,11 +396,12 @@ def support_max(
     order: Tensor | None = None,
     chunk_elems: int | None = None,
     backend: str = "auto",
+    centre: Tensor | None = None,
 ) -> Tensor:
     """Neighbour-max term of a 3DGC layer, without materialising (B, N, k, S*C).
 
-    With ``support_features`` (graph conv):
-    ``out[b,i,c] = sum_s max_j ReLU(<d_bij, kernel[:, s*C+c]>) * support_features[b, nbr_bij, s*C+c]``;
+    With ``support_features`` f (graph conv; ``centre`` 0 when not given):
+    ``out[b,i,c] = centre[b,i,c] + sum_s max_j ReLU(<d_bij, kernel[:, s*C+c]>) * f[b, nbr_bij, s*C+c]``;
     without (surface conv): ``out[b,i,c] = sum_s max_j ReLU(<d_bij, kernel[:, s*C+c]>)``.
 
     Args:
@@ -413,6 +415,8 @@ def support_max(
         chunk_elems: values of the neighbour tensor processed at a time (default
             :data:`DEFAULT_CHUNK_ELEMS`). Speed only, ``torch`` backend only.
         backend: one of :data:`KERNEL_BACKENDS`. Speed only.
+        centre: optional (B, N, C) added to the output (the graph conv's centre term; the native kernel
+            adds it on the fly, which saves a pass over the output).
 
     Returns:
         (B, N, C).
@@ -432,12 +436,18 @@ def support_max(
                 f"support_max: expected support_features {(b, n, sc)}, got {tuple(support_features.shape)}"
             )
         feats = support_features.reshape(b * n, sc)
+    if centre is not None and centre.shape != (b, n, sc // num_supports):
+        raise ValueError(
+            f"support_max: expected centre {(b, n, sc // num_supports)}, got {tuple(centre.shape)}"
+        )
     flat_nbr = _flat_index(neighbors, n).reshape(b * n, k)
     dirs = directions.detach().reshape(b * n, k, 3)
-    if _use_native(backend, dirs, kernel, feats):
+    flat_centre = None if centre is None else centre.reshape(b * n, -1)
+    if _use_native(backend, dirs, kernel, feats, flat_centre):
         # The kernel works on one column block of an object at a time, which stays in cache whatever the
         # point order, so ``order`` is not needed.
-        return NativeSupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, n).view(b, n, -1)
+        out = NativeSupportMax.apply(dirs, kernel, feats, flat_centre, flat_nbr, num_supports, n)
+        return out.view(b, n, -1)
     if order is not None:
         if order.shape != (b, n):
             raise ValueError(f"support_max: expected order {(b, n)}, got {tuple(order.shape)}")
@@ -450,7 +460,8 @@ def support_max(
         inverse = torch.empty_like(flat_order)
         inverse[flat_order] = torch.arange(b * n, device=flat_order.device)
         out = out.index_select(0, inverse)
-    return out.view(b, n, sc // num_supports)
+    out = out.view(b, n, sc // num_supports)
+    return out if centre is None else out + centre
 
 
 # ---------------------------------------------------------------------------------------------- layers
@@ -540,12 +551,13 @@ class GraphConv(nn.Module):
                 f"GraphConv: expected features (B, N, {self.in_channels}), got {tuple(features.shape)}"
             )
         c = self.out_channels
-        # Two matmuls on row blocks of the one weight: both outputs come out contiguous.
+        # Two matmuls on row blocks of the one weight: both outputs come out contiguous. support_max adds the
+        # centre term (the native kernel on the fly).
         centre = F.linear(features, self.weight[:c], self.bias[:c])
         support = F.linear(features, self.weight[c:], self.bias[c:])
-        return centre + support_max(
+        return support_max(
             directions, self.unit_directions(), neighbors, self.supports, support, order, self.chunk_elems,
-            self.backend,
+            self.backend, centre=centre,
         )  # fmt: skip
 
 
@@ -613,6 +625,7 @@ class PointFeatures:
         up_index: per level, (B, N_0) index of the nearest level-l point of every input point
             (None for level 0).
         global_feature: (B, C_last), max over points of the last layer.
+        backend: how :meth:`project` gathers (one of :data:`KERNEL_BACKENDS`; speed only).
     """
 
     features: list[Tensor]
@@ -620,6 +633,7 @@ class PointFeatures:
     points: list[Tensor]
     up_index: list[Tensor | None]
     global_feature: Tensor
+    backend: str = "auto"
     _concat: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -653,19 +667,23 @@ class PointFeatures:
         weights: Tensor | Sequence[Tensor],
         index: Tensor | None = None,
         biases: Tensor | Sequence[Tensor | None] | None = None,
+        relu: bool = False,
     ) -> Tensor | list[Tensor]:
         """``dense(index) @ weight^T + bias`` computed per resolution: W . upsample(f) = upsample(W . f).
 
         Each encoder level's block of columns is applied on that level's points and gathered afterwards
         (all gathered terms and the bias in one ``embedding_bag`` sum); where ``index`` selects fewer
         points than a level has, that level is gathered first and projected afterwards. Several linear maps
-        on the same points share the concatenation and index work.
+        on the same points share the concatenation and index work. Without autograd and with the native
+        kernels, the gathered sum and the ReLU are one pass over the output that the matmuls wrote
+        (:func:`~fsnet.models.components.gcn3d_native.native_gather_sum_`).
 
         Args:
             weights: (C_out, channels), or a sequence of such matrices (C_out may differ).
             index: optional (B, M) indices into the input points.
             biases: per weight, optional (B, C_out) per-object bias (e.g. the layer's bias plus its
                 one-hot block times the one-hot).
+            relu: apply ReLU to the result.
 
         Returns:
             (B, M or N_0, C_out), or a list of those when ``weights`` is a sequence.
@@ -684,9 +702,10 @@ class PointFeatures:
             j = i
             while j < len(self.features) and self.levels[j] == self.levels[i]:
                 j += 1
-            if (i, j) not in self._concat:  # shared by the heads that project the same features
-                self._concat[i, j] = self.features[i] if j == i + 1 else torch.cat(self.features[i:j], dim=-1)
-            x = self._concat[i, j]
+            key = (i, j, torch.is_grad_enabled())  # a concatenation made without autograd has no graph
+            if key not in self._concat:  # shared by the heads that project the same features
+                self._concat[key] = self.features[i] if j == i + 1 else torch.cat(self.features[i:j], dim=-1)
+            x = self._concat[key]
             col = sum(f.shape[-1] for f in self.features[:i])
             groups.append((x, col, self._level_to_input(self.levels[i], index)))
             i = j
@@ -704,16 +723,28 @@ class PointFeatures:
             cols = list(bag)
             if bias is not None and tabled:
                 cols.append(bias_rows)
-            # The gathered sum (or the bias) first; the direct levels' matmuls then accumulate into it
-            # (addmm_: the GEMM adds to its output), which saves a pass over the (B * M, C_out) result.
-            if tabled:
-                table = _stacked_projections(tabled, w, bias)
+            table = _stacked_projections(tabled, w, bias) if tabled else None
+            direct_terms = [
+                (rows.reshape(-1, x.shape[-1]), w[:, col : col + x.shape[-1]].t())
+                for (x, col, _), rows in zip(direct, direct_rows, strict=True)
+            ]
+            needs_grad = torch.is_grad_enabled() and any(
+                t.requires_grad for t in (w, bias, table, *(r for r, _ in direct_terms)) if t is not None
+            )
+            fused = tabled and direct and not needs_grad and _use_native(self.backend, table, w)
+            out = None
+            if tabled and not fused:
+                # The gathered sum (with the bias) first; the direct levels' matmuls then accumulate into it
+                # (addmm_: the GEMM adds to its output), which saves a pass over the (B * M, C_out) result.
                 out = F.embedding_bag(torch.stack(cols, dim=1), table, mode="sum")
-            else:
-                out = None if bias is None else bias.repeat_interleave(m, dim=0)
-            for (x, col, _), rows in zip(direct, direct_rows, strict=True):
-                rows, w_t = rows.reshape(-1, x.shape[-1]), w[:, col : col + x.shape[-1]].t()
+            elif not tabled and bias is not None:
+                out = bias.repeat_interleave(m, dim=0)
+            for rows, w_t in direct_terms:
                 out = rows @ w_t if out is None else out.addmm_(rows, w_t)
+            if fused:  # the matmuls wrote out; the gathered rows and the ReLU in one pass over it
+                native_gather_sum_(out, table, torch.stack(cols, dim=1), relu)
+            elif relu:
+                out = F.relu(out, inplace=not needs_grad)
             outs.append(out.view(b, m, -1))
         return outs[0] if single else outs
 
@@ -735,7 +766,8 @@ class Topology:
         directions: per level (B, N_l, k_l, 3) unit vectors.
         keep: per pooling step (B, N_{l+1}) indices into level l.
         up_index: per level (B, N_0) nearest level-l point of each input point (None for level 0).
-        orders: per level (B, N_l) spatially coherent processing order (speed only).
+        orders: per level (B, N_l) spatially coherent processing order of the torch formulation of
+            :func:`support_max` (speed only; None where the native kernel runs, which needs none).
     """
 
     points: list[Tensor]
@@ -743,7 +775,7 @@ class Topology:
     directions: list[Tensor]
     keep: list[Tensor]
     up_index: list[Tensor | None]
-    orders: list[Tensor]
+    orders: list[Tensor | None]
 
 
 class GCN3DEncoder(nn.Module):
@@ -846,7 +878,9 @@ class GCN3DEncoder(nn.Module):
             neighbors.append(nbr)
             directions.append(neighbor_directions(pts[lvl], nbr))
         up = [None] + [nearest_index(pts[0], pts[lvl], self.backend) for lvl in (1, 2)]
-        return Topology(pts, neighbors, directions, keep, up, [spatial_order(p) for p in pts])
+        native = _use_native(self.backend, points) and native_applicable(*self.parameters())
+        orders = [None if native else spatial_order(p) for p in pts]
+        return Topology(pts, neighbors, directions, keep, up, orders)
 
     def conv_graph(self, topo: Topology, lvl: int) -> tuple[Tensor, Tensor]:
         """(directions, neighbors) of a level for the convolutions (the pool may have asked for more)."""
@@ -891,4 +925,5 @@ class GCN3DEncoder(nn.Module):
             points=topo.points,
             up_index=topo.up_index,
             global_feature=f4.amax(dim=1),
+            backend=self.backend,
         )

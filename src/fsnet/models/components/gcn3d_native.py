@@ -1,5 +1,5 @@
-"""Fused CPU kernels of the 3DGC layers (``csrc/``), compiled on first use: the neighbour max, kNN and the
-nearest point for upsampling.
+"""Fused CPU kernels of the 3DGC network (``csrc/``), compiled on first use: the neighbour max, kNN, the
+nearest point for upsampling, and the gathered sum of the heads' first layers.
 
 :func:`fsnet.models.components.gcn3d.support_max` computes ``sum_s max_j ReLU(<d_ij, k_s>) [* f_js]``. In
 torch ops that needs the (rows, k, S*C) neighbour tensor, or a loop over cache-sized chunks of it; the
@@ -8,6 +8,8 @@ ATen's intra-op threads. Training saves the arg-max neighbour (one byte per outp
 the backward pass reads S*C values per point instead of recomputing k*S*C. :func:`native_knn` replaces the
 (B, N, N) distance matrix and its ``topk`` by one pass per point that keeps the k best, and
 :func:`native_nearest` the (B, N, M) matrix and ``argmin`` of nearest upsampling by one pass per point.
+:func:`native_gather_sum_` adds gathered table rows to a matmul's output and applies the ReLU in one pass
+(:meth:`fsnet.models.components.gcn3d.PointFeatures.project` at inference).
 
 The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
 into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
@@ -27,8 +29,8 @@ import torch
 from torch import Tensor
 
 SOURCE_DIR = Path(__file__).with_name("csrc")
-SOURCES = ("support_max.cpp", "knn.cpp", "bindings.cpp")
-HEADERS = ("gcn3d_kernels.h",)
+SOURCES = ("support_max.cpp", "knn.cpp", "gather_sum.cpp", "bindings.cpp")
+HEADERS = ("gcn3d_kernels.h", "simd.h")
 
 _ARCH_FLAGS = {
     "AVX512": ["-mavx512f", "-mavx512bw", "-mavx512dq", "-mavx512vl", "-mfma", "-mavx2"],
@@ -104,19 +106,29 @@ def native_nearest(query: Tensor, reference: Tensor) -> Tensor:
     return native_kernel().nearest(query.detach().contiguous(), reference.detach().contiguous())
 
 
+def native_gather_sum_(out: Tensor, table: Tensor, index: Tensor, relu: bool) -> Tensor:
+    """``out[r] = act(out[r] + sum_g table[index[r, g]])`` in place, one pass per row; ``act`` is ReLU when
+    ``relu``, else the identity. out (R, C), table (T, C) float32 CPU, index (R, G) long. Returns ``out``.
+    No autograd (an inference path)."""
+    native_kernel().gather_sum_(out, table.contiguous(), index.contiguous(), bool(relu))
+    return out
+
+
 class NativeSupportMax(torch.autograd.Function):
     """Autograd wrapper of the kernel. Inputs are flattened over the batch (rows R = B * N, ``neighbors``
-    are global row indices within each row's own object); no gradient for the directions."""
+    are global row indices within each row's own object); no gradient for the directions. ``centre``
+    (R, C) is added to the output inside the kernel (None: nothing)."""
 
     @staticmethod
-    def forward(ctx, dirs, kernel, feats, neighbors, num_supports, rows_per_object):
+    def forward(ctx, dirs, kernel, feats, centre, neighbors, num_supports, rows_per_object):
         module = native_kernel()
-        empty = dirs.new_empty(0, kernel.shape[1])
+        empty = dirs.new_empty(0)
         save = ctx.needs_input_grad[1] or ctx.needs_input_grad[2]  # keep the arg-max only for a backward
         out, argmax = module.support_max_forward(
             dirs.contiguous(),
             kernel.contiguous(),
             empty if feats is None else feats.contiguous(),
+            empty if centre is None else centre.contiguous(),
             neighbors.contiguous(),
             num_supports,
             save,
@@ -136,7 +148,7 @@ class NativeSupportMax(torch.autograd.Function):
             grad_out.contiguous(),
             dirs.contiguous(),
             kernel.contiguous(),
-            dirs.new_empty(0, kernel.shape[1]) if feats is None else feats.contiguous(),
+            dirs.new_empty(0) if feats is None else feats.contiguous(),
             neighbors.contiguous(),
             argmax,
             ctx.num_supports,
@@ -144,4 +156,5 @@ class NativeSupportMax(torch.autograd.Function):
             need_kernel,
             need_feats,
         )
-        return None, grad_kernel, grad_feats if need_feats else None, None, None, None
+        grad_centre = grad_out if ctx.needs_input_grad[3] else None
+        return None, grad_kernel, grad_feats if need_feats else None, grad_centre, None, None, None

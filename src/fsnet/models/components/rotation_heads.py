@@ -18,7 +18,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.geometry.boxes import box_corners
-from fsnet.models.components.batchnorm_folding import linear_bn, linear_bn_max, linear_params, normalize_unfolded
+from fsnet.models.components.batchnorm_folding import (
+    is_folded,
+    linear_bn,
+    linear_bn_max,
+    linear_params,
+    normalize_unfolded,
+)
 from fsnet.models.components.gcn3d import PointFeatures
 
 ROTATION_HEADS = ("decoupled", "g2l")
@@ -100,17 +106,20 @@ class VectorDecoder(nn.Module):
         """(weight, bias) of the first 1x1 conv, its BatchNorm folded in eval mode."""
         return linear_params(self.first, self.first_norm)
 
-    def from_first(self, h: Tensor) -> Tensor:
+    def from_first(self, h: Tensor, activated: bool = False) -> Tensor:
         """Everything after the first linear map.
 
         Args:
             h: (B, M, widths[0]), ``x W^T + b`` with ``(W, b) = first_params()``.
+            activated: h is already the first layer's output after its BatchNorm and ReLU.
 
         Returns:
             (B, out_dim).
         """
         b, m, _ = h.shape
-        h = F.relu(normalize_unfolded(self.first_norm, h.reshape(b * m, -1)), inplace=True)
+        h = h.reshape(b * m, -1)
+        if not activated:
+            h = F.relu(normalize_unfolded(self.first_norm, h), inplace=True)
         # max over points first, ReLU after: the same (ReLU is monotonic) on B rows instead of B * M
         h = F.relu(linear_bn_max(h, self.second, self.second_norm, m))
         h = F.relu(linear_bn(h, self.fc, self.fc_norm), inplace=True)
@@ -202,7 +211,10 @@ class RotationHead(nn.Module):
         params = [d.first_params() for d in decs]
         weights = [w[:, :pd] for w, _ in params]
         biases = [torch.addmm(b, oh, w[:, pd : pd + nc].t()) for w, b in params]
-        hs = features.project(weights, index, biases)
+        # With the BatchNorms in the weights the ReLU goes with the projection (fused there at inference),
+        # unless the coordinates' term must be added before it.
+        activated = not self.coords and all(is_folded(d.first_norm) for d in decs)
+        hs = features.project(weights, index, biases, relu=activated)
         if self.coords:
             xyz = self.normalized_coords(centred)
             hs = [
@@ -210,7 +222,7 @@ class RotationHead(nn.Module):
                 for h, (w, _) in zip(hs, params, strict=True)
             ]
         return self._outputs(
-            {n: d.from_first(h) for (n, d), h in zip(self.decoders.items(), hs, strict=True)}
+            {n: d.from_first(h, activated) for (n, d), h in zip(self.decoders.items(), hs, strict=True)}
         )
 
     def forward_dense(self, x: Tensor, centred: Tensor | None = None) -> dict[str, Tensor]:

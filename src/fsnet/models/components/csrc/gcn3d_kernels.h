@@ -1,4 +1,4 @@
-// Declarations of the fused CPU kernels of the 3DGC layers (fsnet.models.components.gcn3d_native).
+// Declarations of the fused CPU kernels of the 3DGC network (fsnet.models.components.gcn3d_native).
 #pragma once
 
 #include <torch/extension.h>
@@ -6,8 +6,8 @@
 #include <vector>
 
 std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor kernel, torch::Tensor feats,
-                                               torch::Tensor nbr, int64_t s, bool save_argmax,
-                                               int64_t rows_per_object);
+                                               torch::Tensor centre, torch::Tensor nbr, int64_t s,
+                                               bool save_argmax, int64_t rows_per_object);
 
 std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::Tensor dirs, torch::Tensor kernel,
                                                 torch::Tensor feats, torch::Tensor nbr, torch::Tensor argmax,
@@ -17,3 +17,5 @@ std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::T
 torch::Tensor knn_forward(torch::Tensor points, int64_t k);
 
 torch::Tensor nearest_forward(torch::Tensor query, torch::Tensor reference);
+
+void gather_sum_(torch::Tensor out, torch::Tensor table, torch::Tensor index, bool relu);

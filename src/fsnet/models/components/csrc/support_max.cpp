@@ -2,14 +2,16 @@
 //
 // For row i (a point of one object), neighbours j = 0..k-1 and support-major columns sc = s*C + c:
 //   theta_ijs = <d_ij, kernel[:, sc]>
-//   graph conv:   out[i, c] = sum_s max_j ReLU(theta) * feats[nbr_ij, sc]
+//   graph conv:   out[i, c] = centre[i, c] + sum_s max_j ReLU(theta) * feats[nbr_ij, sc]
 //   surface conv: out[i, c] = sum_s ReLU(max_j theta)
+// (centre optional: adding the graph conv's centre term here saves the caller a pass over the output.)
 // The running max over a row's neighbours is kept in registers, up to 64 columns at a time, instead of
 // materialising the (rows, k, S*C) tensor. Work is split into (object, column block) tasks, run in parallel
 // on ATen's intra-op pool (torch.set_num_threads applies). Training saves the arg-max neighbour (uint8) per
 // (row, sc), so the backward pass touches S*C values per row instead of k*S*C.
 
 #include "gcn3d_kernels.h"
+#include "simd.h"
 
 #include <ATen/Parallel.h>
 
@@ -20,9 +22,6 @@
 
 namespace {
 
-// 16 floats. GCC/Clang vector extensions: one zmm with AVX-512, two ymm with AVX2, four xmm otherwise.
-typedef float vf __attribute__((vector_size(64)));
-constexpr int64_t kLanes = 16;
 // Vectors per register block: 3 of support directions and 1 (2 in training) accumulator each, which must fit
 // the 32 zmm registers of AVX-512 (16 ymm with AVX2: 2 each).
 #ifdef __AVX512F__
@@ -31,12 +30,6 @@ constexpr int kWideVectors = 4;
 constexpr int kWideVectors = 1;
 #endif
 
-typedef float vf_unaligned __attribute__((vector_size(64), aligned(4)));  // for loads and stores anywhere
-inline vf loadu(const float* p) { return *reinterpret_cast<const vf_unaligned*>(p); }
-inline void storeu(float* p, vf v) { *reinterpret_cast<vf_unaligned*>(p) = v; }
-inline vf splat(float x) {  // one broadcast (0 + x would add: it is not x for x = -0)
-  return vf{x, x, x, x, x, x, x, x, x, x, x, x, x, x, x, x};
-}
 
 // Running max over the k neighbours of row i for NV * 16 columns starting at q0, in registers (acc; the
 // arg-max neighbour in arg): the support directions are loaded once per block, not once per neighbour.
@@ -83,6 +76,7 @@ struct Problem {
   const float* dirs;     // (R, k, 3)
   const float* kernel;   // (3, S*C)
   const float* feats;    // (R, S*C) or nullptr (surface conv)
+  const float* centre;   // (R, C) added to the output, or nullptr
   const int64_t* nbr;    // (R, k) global rows
   float* out;            // (R, C)
   uint8_t* argmax;       // (R, S*C) or nullptr
@@ -110,9 +104,11 @@ void column_block(const Problem& p, int64_t row_begin, int64_t row_end, int64_t 
       block_max<NV, kFeats, kArgmax>(p.dirs + i * p.k * 3, p.nbr + i * p.k, p.k, p.kernel, p.feats, sc, q0, acc,
                                      arg);
       float* o = p.out + i * p.c + c0;
+      const float* first = p.centre != nullptr ? p.centre + i * p.c + c0 : nullptr;  // what support 0 adds to
       for (int v = 0; v < NV; ++v) {
         const vf x = kFeats ? acc[v] : (acc[v] > zero ? acc[v] : zero);  // surface conv: ReLU after the max
-        storeu(o + v * kLanes, si == 0 ? x : loadu(o + v * kLanes) + x);
+        if (si > 0) storeu(o + v * kLanes, loadu(o + v * kLanes) + x);
+        else storeu(o + v * kLanes, first != nullptr ? loadu(first + v * kLanes) + x : x);
       }
       if (kArgmax) {
         float which[NV * kLanes];
@@ -140,8 +136,9 @@ void column_tail(const Problem& p, int64_t row_begin, int64_t row_end, int64_t c
           if (j == 0 || t > best) best = t, which = j;
         }
         const float x = kFeats ? best : std::max(best, 0.0f);
-        float& o = p.out[i * p.c + q - si * p.c];
-        o = si == 0 ? x : o + x;
+        const int64_t at = i * p.c + q - si * p.c;
+        float& o = p.out[at];
+        o = si > 0 ? o + x : (p.centre != nullptr ? p.centre[at] + x : x);
         if (kArgmax) p.argmax[i * sc + q] = static_cast<uint8_t>(which);
       }
     }
@@ -190,16 +187,25 @@ void check_inputs(const torch::Tensor& dirs, const torch::Tensor& kernel, const 
 // Returns (out (R, C), argmax (R, S*C) uint8 or an empty tensor when save_argmax is false). Tasks are
 // (object, column block) pairs, run in parallel: each object's neighbours are rows of that object.
 std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor kernel, torch::Tensor feats,
-                                               torch::Tensor nbr, int64_t s, bool save_argmax,
-                                               int64_t rows_per_object) {
+                                               torch::Tensor centre, torch::Tensor nbr, int64_t s,
+                                               bool save_argmax, int64_t rows_per_object) {
   check_inputs(dirs, kernel, feats, nbr, s);
   const int64_t r = dirs.size(0), k = dirs.size(1), sc = kernel.size(1), c = sc / s;
   TORCH_CHECK(rows_per_object >= 1 && r % rows_per_object == 0, "support_max: rows must be whole objects");
   const bool has_feats = feats.numel() > 0;
+  if (centre.numel() > 0) {
+    TORCH_CHECK(centre.dim() == 2 && centre.size(0) == r && centre.size(1) == c && centre.is_contiguous() &&
+                    centre.scalar_type() == torch::kFloat,
+                "support_max: centre must be contiguous float32 (R, C)");
+  }
   auto out = torch::empty({r, c}, dirs.options());
   auto argmax = torch::empty({save_argmax ? r : 0, sc}, dirs.options().dtype(torch::kByte));
-  const Problem p{dirs.data_ptr<float>(), kernel.data_ptr<float>(), has_feats ? feats.data_ptr<float>() : nullptr,
-                  nbr.data_ptr<int64_t>(), out.data_ptr<float>(),
+  const Problem p{dirs.data_ptr<float>(),
+                  kernel.data_ptr<float>(),
+                  has_feats ? feats.data_ptr<float>() : nullptr,
+                  centre.numel() > 0 ? centre.data_ptr<float>() : nullptr,
+                  nbr.data_ptr<int64_t>(),
+                  out.data_ptr<float>(),
                   save_argmax ? argmax.data_ptr<uint8_t>() : nullptr, k, s, c};
   const auto blocks = column_blocks(c);
   const int64_t per_object = static_cast<int64_t>(blocks.size());
@@ -216,7 +222,7 @@ std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor
   return {out, argmax};
 }
 
-// Gradients w.r.t. kernel (3, S*C) and feats (R, S*C; empty without feats). Only the arg-max neighbour of
+// Gradients w.r.t. kernel (3, S*C) and feats (R, S*C; empty without feats); the centre's is grad_out. Only the arg-max neighbour of
 // each (row, sc) gets gradient, and only where its ReLU is active (a zero maximum carries none). Neighbour
 // rows lie in the row's own object, so objects are processed in parallel without write conflicts;
 // kernel gradients are summed per thread.
