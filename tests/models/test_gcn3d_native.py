@@ -88,9 +88,9 @@ def test_native_ties_give_the_same_kernel_gradient_and_feature_total():
     assert torch.allclose(fn[0, :10] + fn[0, 10:], ft[0, :10] + ft[0, 10:], atol=1e-5)
 
 
-def _tiny(backend):
+def _tiny(backend, **kw):
     torch.manual_seed(0)
-    model = FSNet.tiny(kernel_backend=backend)
+    model = FSNet.tiny(kernel_backend=backend, **kw)
     for m in model.modules():
         if isinstance(m, torch.nn.BatchNorm1d):
             m.running_mean.uniform_(-0.2, 0.2)
@@ -118,7 +118,8 @@ def test_network_outputs_and_gradients_equal_across_backends(train):
         assert torch.allclose(a, b, atol=2e-3 * max(1.0, b.abs().max().item())), (a - b).abs().max()
 
 
-def test_network_inference_without_autograd_equals_across_backends():
+@pytest.mark.parametrize("rot_coords", [False, True])
+def test_network_inference_without_autograd_equals_across_backends(rot_coords):
     # Without autograd the native backend fuses the heads' gathers (the deployment copy too).
     g = torch.Generator().manual_seed(4)
     pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
@@ -126,7 +127,7 @@ def test_network_inference_without_autograd_equals_across_backends():
     outs = {}
     with torch.no_grad():
         for backend in ("native", "torch"):
-            model = _tiny(backend).eval()
+            model = _tiny(backend, rot_coords=rot_coords).eval()
             outs[backend], outs[backend + " deployed"] = model(pts, cat), model.fused_for_inference()(pts, cat)
     for name in ("native", "native deployed", "torch deployed"):
         for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):

@@ -668,6 +668,7 @@ class PointFeatures:
         index: Tensor | None = None,
         biases: Tensor | Sequence[Tensor | None] | None = None,
         relu: bool = False,
+        extra: Sequence[Sequence[tuple[Tensor, Tensor]]] | None = None,
     ) -> Tensor | list[Tensor]:
         """``dense(index) @ weight^T + bias`` computed per resolution: W . upsample(f) = upsample(W . f).
 
@@ -684,6 +685,8 @@ class PointFeatures:
             biases: per weight, optional (B, C_out) per-object bias (e.g. the layer's bias plus its
                 one-hot block times the one-hot).
             relu: apply ReLU to the result.
+            extra: per weight, further per-point terms ``x @ w^T`` added before the ReLU, as
+                (x (B, M or N_0, E), w (C_out, E)) pairs (e.g. the rotation decoders' coordinates input).
 
         Returns:
             (B, M or N_0, C_out), or a list of those when ``weights`` is a sequence.
@@ -692,6 +695,7 @@ class PointFeatures:
         weights = [weights] if single else list(weights)
         if biases is None or isinstance(biases, Tensor):
             biases = [biases] * len(weights)
+        extra = [[] for _ in weights] if extra is None else [list(terms) for terms in extra]
         for w in weights:
             if w.dim() != 2 or w.shape[1] != self.channels:
                 raise ValueError(f"project: expected weight (C_out, {self.channels}), got {tuple(w.shape)}")
@@ -719,7 +723,7 @@ class PointFeatures:
             offset += x.shape[0] * x.shape[1]
         bias_rows = (torch.arange(b, device=self.features[0].device) + offset).repeat_interleave(m)
         outs = []
-        for w, bias in zip(weights, biases, strict=True):
+        for w, bias, terms in zip(weights, biases, extra, strict=True):
             cols = list(bag)
             if bias is not None and tabled:
                 cols.append(bias_rows)
@@ -727,11 +731,11 @@ class PointFeatures:
             direct_terms = [
                 (rows.reshape(-1, x.shape[-1]), w[:, col : col + x.shape[-1]].t())
                 for (x, col, _), rows in zip(direct, direct_rows, strict=True)
-            ]
+            ] + [(x.reshape(-1, x.shape[-1]), w_x.t()) for x, w_x in terms]
             needs_grad = torch.is_grad_enabled() and any(
-                t.requires_grad for t in (w, bias, table, *(r for r, _ in direct_terms)) if t is not None
+                t.requires_grad for t in (w, bias, table, *(t for term in direct_terms for t in term)) if t is not None
             )
-            fused = tabled and direct and not needs_grad and _use_native(self.backend, table, w)
+            fused = tabled and direct_terms and not needs_grad and _use_native(self.backend, table, w)
             out = None
             if tabled and not fused:
                 # The gathered sum (with the bias) first; the direct levels' matmuls then accumulate into it

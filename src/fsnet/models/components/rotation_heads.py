@@ -211,16 +211,13 @@ class RotationHead(nn.Module):
         params = [d.first_params() for d in decs]
         weights = [w[:, :pd] for w, _ in params]
         biases = [torch.addmm(b, oh, w[:, pd : pd + nc].t()) for w, b in params]
-        # With the BatchNorms in the weights the ReLU goes with the projection (fused there at inference),
-        # unless the coordinates' term must be added before it.
-        activated = not self.coords and all(is_folded(d.first_norm) for d in decs)
-        hs = features.project(weights, index, biases, relu=activated)
-        if self.coords:
+        extra = None
+        if self.coords:  # the coordinates' columns: one more per-point term of the projection
             xyz = self.normalized_coords(centred)
-            hs = [
-                h.baddbmm_(xyz, w[:, pd + nc :].t().expand(len(h), 3, -1))
-                for h, (w, _) in zip(hs, params, strict=True)
-            ]
+            extra = [[(xyz, w[:, pd + nc :])] for w, _ in params]
+        # With the BatchNorms in the weights the ReLU goes with the projection (fused there at inference).
+        activated = all(is_folded(d.first_norm) for d in decs)
+        hs = features.project(weights, index, biases, relu=activated, extra=extra)
         return self._outputs(
             {n: d.from_first(h, activated) for (n, d), h in zip(self.decoders.items(), hs, strict=True)}
         )
