@@ -732,10 +732,9 @@ class PointFeatures:
                 (rows.reshape(-1, x.shape[-1]), w[:, col : col + x.shape[-1]].t())
                 for (x, col, _), rows in zip(direct, direct_rows, strict=True)
             ] + [(x.reshape(-1, x.shape[-1]), w_x.t()) for x, w_x in terms]
-            needs_grad = torch.is_grad_enabled() and any(
-                t.requires_grad for t in (w, bias, table, *(t for term in direct_terms for t in term)) if t is not None
-            )
-            fused = tabled and direct_terms and not needs_grad and _use_native(self.backend, table, w)
+            inputs = [w, bias, table, *(x for term in direct_terms for x in term)]
+            needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
+            fused = bool(tabled and direct_terms) and not needs_grad and _use_native(self.backend, table, w)
             out = None
             if tabled and not fused:
                 # The gathered sum (with the bias) first; the direct levels' matmuls then accumulate into it
@@ -882,7 +881,7 @@ class GCN3DEncoder(nn.Module):
             neighbors.append(nbr)
             directions.append(neighbor_directions(pts[lvl], nbr))
         up = [None] + [nearest_index(pts[0], pts[lvl], self.backend) for lvl in (1, 2)]
-        native = _use_native(self.backend, points) and native_applicable(*self.parameters())
+        native = _use_native(self.backend, points)  # else support_max runs in torch ops, in these orders
         orders = [None if native else spatial_order(p) for p in pts]
         return Topology(pts, neighbors, directions, keep, up, orders)
 

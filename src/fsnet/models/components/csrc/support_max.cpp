@@ -222,10 +222,10 @@ std::vector<torch::Tensor> support_max_forward(torch::Tensor dirs, torch::Tensor
   return {out, argmax};
 }
 
-// Gradients w.r.t. kernel (3, S*C) and feats (R, S*C; empty without feats); the centre's is grad_out. Only the arg-max neighbour of
-// each (row, sc) gets gradient, and only where its ReLU is active (a zero maximum carries none). Neighbour
-// rows lie in the row's own object, so objects are processed in parallel without write conflicts;
-// kernel gradients are summed per thread.
+// Gradients w.r.t. kernel (3, S*C) and feats (R, S*C; empty without feats); the centre's is grad_out (taken by
+// the caller). Only the arg-max neighbour of each (row, sc) gets gradient, and only where its ReLU is active (a
+// zero maximum carries none). Neighbour rows lie in the row's own object, so objects are processed in parallel
+// without write conflicts; kernel gradients are summed per thread.
 std::vector<torch::Tensor> support_max_backward(torch::Tensor grad_out, torch::Tensor dirs, torch::Tensor kernel,
                                                 torch::Tensor feats, torch::Tensor nbr, torch::Tensor argmax,
                                                 int64_t s, int64_t rows_per_object, bool need_kernel,
