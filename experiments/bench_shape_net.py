@@ -6,7 +6,7 @@ point before subsampling, and the heads run on the fully upsampled and concatena
 It uses the weights of a :class:`fsnet.models.components.fsnet_net.FSNet` and the same neighbour graphs and
 point choices, so both give the same numbers (``tests/models/test_fsnet_net.py`` checks outputs and
 gradients). The library's formulation runs its 3DGC neighbour max in the compiled CPU kernel
-(``kernel_backend=auto``, :mod:`fsnet.models.components.gcn3d_native`); ``fast (torch ops)``
+(``kernel_backend=auto``, :func:`fsnet.ops.support_max`); ``fast (torch ops)``
 is the same restructured network with that max in chunked torch ops (``kernel_backend=torch``), the
 fallback where no compiler is available; the ``deployment form`` is
 :meth:`~fsnet.models.components.fsnet_net.FSNet.fused_for_inference` (head BatchNorms folded once). The
@@ -38,8 +38,8 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
-from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology, gather_points
-from fsnet.models.components.gcn3d_native import native_kernel_error
+from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology
+from fsnet.ops import gather_points, native_kernel_error
 from fsnet.utils.allocator import retain_freed_memory
 from fsnet.utils.timing import count_flops, matmul_rate, matmul_seconds, time_against_matmul, time_call
 

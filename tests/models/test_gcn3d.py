@@ -1,4 +1,4 @@
-"""3DGC building blocks: neighbour graphs, the chunked neighbour max, layers, encoder invariances."""
+"""3DGC layers and encoder: hand-computed layers, encoder shapes and invariances, the projection."""
 
 from __future__ import annotations
 
@@ -7,20 +7,8 @@ import math
 import pytest
 import torch
 
-from fsnet.models.components.gcn3d import (
-    GCN3DEncoder,
-    GraphConv,
-    GraphPool,
-    SurfaceConv,
-    farthest_point_sample,
-    gather_points,
-    knn,
-    nearest_index,
-    neighbor_directions,
-    pool_sample_indices,
-    spatial_order,
-    support_max,
-)
+from fsnet.models.components.gcn3d import GCN3DEncoder, GraphConv, GraphPool, SurfaceConv
+from fsnet.ops import gather_points, knn, neighbor_directions, pool_sample_indices
 
 
 def _cloud(b=2, n=64, seed=0, dtype=torch.float32):
@@ -40,152 +28,6 @@ def naive_support_max(d, kernel, nbr, s, feats=None):
 def _random_rotation(seed=0):
     q, _ = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(seed)))
     return q * torch.sign(torch.det(q))
-
-
-# --------------------------------------------------------------------------------------------- graphs
-
-
-def test_knn_matches_brute_force_and_excludes_self():
-    pts = _cloud(2, 50)
-    got = knn(pts, 7)
-    d = torch.cdist(pts.double(), pts.double())
-    d.diagonal(dim1=1, dim2=2).fill_(float("inf"))
-    want = d.argsort(dim=2)[:, :, :7]
-    assert torch.equal(got, want)
-    assert not (got == torch.arange(50).view(1, 50, 1)).any()
-
-
-def test_knn_errors():
-    with pytest.raises(ValueError, match="1 <= k <= N - 1"):
-        knn(_cloud(1, 5), 5)
-    with pytest.raises(ValueError, match=r"\(B, N, 3\)"):
-        knn(torch.zeros(5, 3), 2)
-
-
-def test_neighbor_directions_unit_and_zero_for_duplicates():
-    pts = _cloud(1, 20)
-    pts[0, 1] = pts[0, 0]  # a duplicate point: its direction to the original is the zero vector
-    nbr = knn(pts, 4)
-    d = neighbor_directions(pts, nbr)
-    norms = d.norm(dim=-1)
-    assert torch.allclose(norms[norms > 0], torch.ones(()), atol=1e-6)
-    assert nbr[0, 0, 0] == 1 and norms[0, 0, 0] == 0
-    want = (pts[0, nbr[0, 3, 2]] - pts[0, 3]) / (pts[0, nbr[0, 3, 2]] - pts[0, 3]).norm()
-    assert torch.allclose(d[0, 3, 2], want, atol=1e-6)
-
-
-def test_nearest_index_matches_cdist():
-    a, b = _cloud(2, 40, 1), _cloud(2, 9, 2)
-    assert torch.equal(nearest_index(a, b), torch.cdist(a, b).argmin(dim=2))
-
-
-def test_farthest_point_sample_matches_loop_and_ignores_order():
-    pts = _cloud(1, 30, 3, torch.float64)
-    got = farthest_point_sample(pts, 6)[0].tolist()
-    p = pts[0]
-    chosen = [int(((p - p.mean(0)) ** 2).sum(1).argmax())]
-    for _ in range(5):
-        dist = torch.stack([((p - p[c]) ** 2).sum(1) for c in chosen]).min(0)[0]
-        chosen.append(int(dist.argmax()))
-    assert got == chosen
-    perm = torch.randperm(30, generator=torch.Generator().manual_seed(0))
-    again = farthest_point_sample(pts[:, perm], 6)[0]
-    assert sorted(perm[again].tolist()) == sorted(chosen)
-
-
-def test_pool_sample_indices_modes():
-    pts = _cloud(2, 40)
-    assert pool_sample_indices(pts, 10, "stride")[0].tolist() == list(range(0, 40, 4))
-    g1, g2 = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
-    a, b = pool_sample_indices(pts, 10, "random", g1), pool_sample_indices(pts, 10, "random", g2)
-    assert torch.equal(a, b) and a.unique(dim=1).shape[1] == 10
-    assert not torch.equal(a[0], a[1])  # each batch element draws its own subset
-    assert not torch.equal(a, pool_sample_indices(pts, 10, "random", torch.Generator().manual_seed(2)))
-    with pytest.raises(ValueError, match="expected one of"):
-        pool_sample_indices(pts, 10, "grid")
-    with pytest.raises(ValueError, match="1 <= m <= N"):
-        pool_sample_indices(pts, 41, "stride")
-
-
-def test_spatial_order_is_a_permutation():
-    order = spatial_order(_cloud(3, 33))
-    assert torch.equal(order.sort(dim=1)[0], torch.arange(33).expand(3, 33))
-
-
-# --------------------------------------------------------------------------------------- support max
-
-
-@pytest.mark.parametrize("with_features", [False, True])
-@pytest.mark.parametrize("chunk", [37, 1 << 17])
-def test_support_max_matches_naive_values_and_grads(with_features, chunk):
-    pts = _cloud(2, 40, 4, torch.float64)
-    nbr = knn(pts, 6)
-    d = neighbor_directions(pts, nbr)
-    s, c = 3, 5
-    kernel = torch.randn(3, s * c, dtype=torch.float64, requires_grad=True)
-    feats = torch.randn(2, 40, s * c, dtype=torch.float64, requires_grad=True) if with_features else None
-    inputs = [kernel] + ([feats] if with_features else [])
-    for order in (None, spatial_order(pts)):
-        got = support_max(d, kernel, nbr, s, feats, order=order, chunk_elems=chunk)
-        want = naive_support_max(d, kernel, nbr, s, feats)
-        assert torch.allclose(got, want, atol=1e-12)
-        g = torch.randn_like(got)
-        for a, b in zip(
-            torch.autograd.grad(got, inputs, g), torch.autograd.grad(want, inputs, g), strict=True
-        ):
-            assert torch.allclose(a, b, atol=1e-10)
-
-
-def test_support_max_gradcheck():
-    pts = _cloud(1, 16, 5, torch.float64)
-    nbr = knn(pts, 4)
-    d = neighbor_directions(pts, nbr)
-    kernel = torch.randn(3, 6, dtype=torch.float64, requires_grad=True)
-    feats = torch.randn(1, 16, 6, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(
-        lambda k, f: support_max(d, k, nbr, 2, f, chunk_elems=50), (kernel, feats)
-    )
-    assert torch.autograd.gradcheck(lambda k: support_max(d, k, nbr, 2, None, chunk_elems=50), (kernel,))
-
-
-@pytest.mark.parametrize("with_features", [False, True])
-def test_support_max_ties_from_duplicate_points_share_the_gradient(with_features):
-    # Sampling with replacement duplicates points, and duplicated neighbours tie exactly. The kernel gradient
-    # must equal the single-winner one (not a multiple), the feature gradient summed over copies likewise.
-    base = _cloud(1, 10, 6, torch.float64)
-    pts = torch.cat([base, base], dim=1)  # point i + 10 duplicates point i
-    nbr = knn(pts, 5)
-    d = neighbor_directions(pts, nbr)
-    kernel = torch.randn(
-        3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0)
-    ).requires_grad_()
-    feats = None
-    if with_features:
-        f = torch.rand(1, 10, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) + 0.5
-        feats = torch.cat([f, f], dim=1).requires_grad_()
-    got = support_max(d, kernel, nbr, 2, feats)
-    want = naive_support_max(d, kernel, nbr, 2, feats)
-    assert torch.allclose(got, want)
-    inputs = [kernel] + ([feats] if with_features else [])
-    got_g = torch.autograd.grad(got.sum(), inputs)
-    want_g = torch.autograd.grad(want.sum(), inputs)
-    assert got_g[0].abs().sum() > 0
-    assert torch.allclose(got_g[0], want_g[0], atol=1e-10)
-    if with_features:
-        gf, wf = got_g[1][0], want_g[1][0]
-        assert not torch.allclose(gf, wf)  # ties were present and are shared, not given to the first...
-        assert torch.allclose(gf[:10] + gf[10:], wf[:10] + wf[10:], atol=1e-10)  # ...with the same total
-
-
-def test_support_max_errors():
-    d = torch.zeros(1, 4, 2, 3)
-    nbr = torch.zeros(1, 4, 2, dtype=torch.long)
-    with pytest.raises(ValueError, match="kernel"):
-        support_max(d, torch.zeros(3, 7), nbr, 2)
-    with pytest.raises(ValueError, match="neighbors"):
-        support_max(d, torch.zeros(3, 4), nbr[:, :3], 2)
-    with pytest.raises(ValueError, match="support_features"):
-        support_max(d, torch.zeros(3, 4), nbr, 2, torch.zeros(1, 4, 5))
 
 
 # -------------------------------------------------------------------------------------------- layers

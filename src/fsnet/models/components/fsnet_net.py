@@ -30,9 +30,10 @@ from fsnet.models.components.batchnorm_folding import (
     linear_params,
     normalize_unfolded,
 )
-from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, gather_points
+from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures
 from fsnet.models.components.pointnet import PointMLP, PointNetEncoder, ResidualPointNet
 from fsnet.models.components.rotation_heads import RotationHead
+from fsnet.ops import gather_points
 
 ENCODERS = ("3dgc", "pointnet")
 

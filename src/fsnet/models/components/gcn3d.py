@@ -17,7 +17,7 @@ Building blocks:
 Speed. The neighbour max of a graph conv touches ``k * S * C`` values per point, which the
 straightforward formulation materialises as (B, N, k, S*C) tensors (about 1.2 GB per tensor for the first
 layer at batch 32 x 1028 points) and keeps several of them for autograd. :func:`support_max` never does:
-on CPU it runs a fused kernel (:mod:`fsnet.models.components.gcn3d_native`: one running max of S*C
+on CPU it runs a fused kernel (:mod:`fsnet.ops.support_max`: one running max of S*C
 values per point, vectorised, multi-threaded; the backward pass uses the saved arg-max neighbours); elsewhere,
 or where the kernel cannot be built, it computes the same numbers in torch ops on cache-sized chunks of
 points, visited along a Z-order curve (:func:`spatial_order`) so that the feature rows a chunk gathers are
@@ -33,436 +33,28 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fsnet.models.components.gcn3d_native import (
-    NativeSupportMax,
-    native_applicable,
-    native_gather_sum_,
-    native_kernel,
-    native_kernel_error,
-    native_knn,
-    native_nearest,
+from fsnet.ops import (
+    POOL_SAMPLING_MODES,
+    check_backend,
+    check_points,
+    flat_index,
+    gather_points,
+    gather_sum_,
+    knn,
+    nearest_index,
+    neighbor_directions,
+    pool_sample_indices,
+    spatial_order,
+    support_max,
+    unit_vectors,
+    use_native,
 )
-
-POOL_SAMPLING_MODES = ("random", "fps", "stride")
-"""How a pooling layer chooses the points it keeps: ``random`` (a uniformly random subset per batch element,
-as the reference; needs training mode), ``fps`` (farthest-point sampling; in eval mode it starts at the point
-farthest from the centroid, which makes it independent of the point order; in training mode at a random
-point), ``stride`` (every ``N // m``-th point in input order; free, deterministic, and a uniformly random
-subset whenever the input points come in random order)."""
-
-KERNEL_BACKENDS = ("auto", "native", "torch")
-"""How :func:`support_max`, :func:`knn` and :func:`nearest_index` compute: ``native`` (the fused CPU kernels of
-:mod:`fsnet.models.components.gcn3d_native`, float32 CPU tensors only), ``torch`` (chunked torch ops,
-any device), ``auto`` (native where it applies and builds, else torch). All give the same numbers."""
-
-DEFAULT_CHUNK_ELEMS = 1 << 17
-"""Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time (512 KiB of
-float32: the few buffers of a chunk stay in the L2 cache of the CPUs this was tuned on; smaller chunks lose
-to the per-op overhead, larger ones to cache misses)."""
-
-
-# ----------------------------------------------------------------------------------------------- geometry
-
-
-def _check_points(points: Tensor, name: str = "points") -> None:
-    if points.dim() != 3 or points.shape[-1] != 3:
-        raise ValueError(f"{name}: expected shape (B, N, 3), got {tuple(points.shape)}")
-    if not points.is_floating_point():
-        raise ValueError(f"{name}: expected a floating point tensor, got {points.dtype}")
-
-
-def squared_distances(a: Tensor, b: Tensor) -> Tensor:
-    """Pairwise squared Euclidean distances by one batched matmul.
-
-    Args:
-        a: (B, N, 3) points; centre them first (e.g. on their mean) to keep float32 rounding small.
-        b: (B, M, 3) points in the same frame.
-
-    Returns:
-        (B, N, M) squared distances (may be slightly negative from rounding for coincident points).
-    """
-    aa = (a * a).sum(-1)
-    bb = (b * b).sum(-1)
-    return torch.baddbmm(aa.unsqueeze(2), a, b.transpose(1, 2), alpha=-2.0).add_(bb.unsqueeze(1))
-
-
-def knn(points: Tensor, k: int, backend: str = "auto") -> Tensor:
-    """Indices of the k nearest neighbours of every point, the point itself excluded.
-
-    Args:
-        points: (B, N, 3) any length unit, ideally centred.
-        k: number of neighbours, 1 <= k <= N - 1.
-        backend: as :func:`support_max`'s: ``native`` (one pass per point keeping the k best; equal
-            distances keep the lower index first), ``torch`` (distance matrix by matmul and ``topk``), or
-            ``auto``. Neighbours at equal distance may come in another order.
-
-    Returns:
-        (B, N, k) long indices into N, nearest first.
-    """
-    _check_points(points)
-    n = points.shape[1]
-    if not 1 <= k <= n - 1:
-        raise ValueError(f"knn: expected 1 <= k <= N - 1 = {n - 1}, got k={k}")
-    if _use_native(backend, points):
-        return native_knn(points, k)
-    d = squared_distances(points, points)
-    # Exclude the point itself explicitly: rounding may leave its distance above a very close neighbour's.
-    d.diagonal(dim1=1, dim2=2).fill_(float("inf"))
-    return d.topk(k, dim=2, largest=False, sorted=True).indices
-
-
-def _flat_index(index: Tensor, n: int) -> Tensor:
-    """(B, ...) indices into N -> indices into the flattened (B * N) rows."""
-    offset = torch.arange(index.shape[0], device=index.device) * n
-    return index + offset.view(-1, *([1] * (index.dim() - 1)))
-
-
-def gather_points(x: Tensor, index: Tensor) -> Tensor:
-    """Rows of a batched tensor: ``out[b, ...] = x[b, index[b, ...]]``.
-
-    Args:
-        x: (B, N, C).
-        index: (B, ...) long indices into N.
-
-    Returns:
-        (B, ..., C).
-    """
-    b, n, c = x.shape
-    rows = x.reshape(b * n, c).index_select(0, _flat_index(index, n).reshape(-1))
-    return rows.view(*index.shape, c)
-
-
-def unit_vectors(x: Tensor, dim: int = -1, eps: float = 1e-12) -> Tensor:
-    """``x / max(|x|, eps)`` along ``dim`` (as ``F.normalize``, several times faster along a short dim)."""
-    return x * (x * x).sum(dim, keepdim=True).clamp_min(eps * eps).rsqrt()
-
-
-def neighbor_directions(points: Tensor, neighbors: Tensor) -> Tensor:
-    """Unit vectors from each point to its neighbours (zero vector for a coincident neighbour).
-
-    Args:
-        points: (B, N, 3).
-        neighbors: (B, N, k) indices into N.
-
-    Returns:
-        (B, N, k, 3) unit vectors, no gradient w.r.t. ``points``.
-    """
-    points = points.detach()
-    return unit_vectors(gather_points(points, neighbors) - points.unsqueeze(2))
-
-
-def nearest_index(query: Tensor, reference: Tensor, backend: str = "auto") -> Tensor:
-    """Index of the nearest reference point of every query point (for nearest upsampling).
-
-    Args:
-        query: (B, N, 3).
-        reference: (B, M, 3), same frame.
-        backend: as :func:`knn`'s: ``native`` (exact differences, one pass per query point), ``torch``
-            (distance matrix by matmul and ``argmin``) or ``auto``. Equal distances give the lower index.
-
-    Returns:
-        (B, N) long indices into M.
-    """
-    if _use_native(backend, query, reference):
-        return native_nearest(query, reference)
-    return squared_distances(query, reference).argmin(dim=2)
-
-
-def farthest_point_sample(points: Tensor, m: int, start: Tensor | None = None) -> Tensor:
-    """Farthest-point sampling.
-
-    Args:
-        points: (B, N, 3).
-        m: number of points to keep, 1 <= m <= N.
-        start: (B,) index of the first point; default: the point farthest from the centroid, which makes
-            the chosen set independent of the input order (up to exact distance ties).
-
-    Returns:
-        (B, m) long indices into N, in the order they were chosen.
-    """
-    b, n, _ = points.shape
-    if start is None:
-        centred = points - points.mean(dim=1, keepdim=True)
-        start = (centred * centred).sum(-1).argmax(dim=1)
-    chosen = torch.empty(b, m, dtype=torch.long, device=points.device)
-    chosen[:, 0] = start
-    min_d = torch.full((b, n), float("inf"), dtype=points.dtype, device=points.device)
-    last = start
-    for i in range(1, m):
-        diff = points - gather_points(points, last.view(b, 1))
-        torch.minimum(min_d, (diff * diff).sum(-1), out=min_d)
-        last = min_d.argmax(dim=1)
-        chosen[:, i] = last
-    return chosen
-
-
-def _spread_bits(x: Tensor) -> Tensor:
-    """Insert two zero bits after each of the 10 low bits of x (for 3D Morton codes)."""
-    x = (x | (x << 16)) & 0x030000FF
-    x = (x | (x << 8)) & 0x0300F00F
-    x = (x | (x << 4)) & 0x030C30C3
-    return (x | (x << 2)) & 0x09249249
-
-
-def spatial_order(points: Tensor) -> Tensor:
-    """A permutation that visits the points along a Z-order (Morton) curve, so that consecutive points are
-    close in space. Used only to order work; it does not change any result.
-
-    Args:
-        points: (B, N, 3).
-
-    Returns:
-        (B, N) long permutation per batch element.
-    """
-    lo = points.amin(dim=1, keepdim=True)
-    span = (points.amax(dim=1, keepdim=True) - lo).clamp_min(1e-12)
-    q = ((points - lo) / span * 1023.0).long().clamp_(0, 1023)
-    code = _spread_bits(q[..., 0]) | (_spread_bits(q[..., 1]) << 1) | (_spread_bits(q[..., 2]) << 2)
-    return code.argsort(dim=1)
-
-
-def pool_sample_indices(
-    points: Tensor, m: int, mode: str, generator: torch.Generator | None = None, random_start: bool = False
-) -> Tensor:
-    """Which points a pooling layer keeps.
-
-    Args:
-        points: (B, N, 3).
-        m: number of points to keep, 1 <= m <= N.
-        mode: one of :data:`POOL_SAMPLING_MODES`.
-        generator: random source of ``random`` and of a random ``fps`` start (global RNG when None).
-        random_start: ``fps`` only: start at a random point instead of the one farthest from the centroid.
-
-    Returns:
-        (B, m) long indices into N.
-    """
-    b, n, _ = points.shape
-    if not 1 <= m <= n:
-        raise ValueError(f"pool_sample_indices: expected 1 <= m <= N = {n}, got m={m}")
-    if mode == "stride":
-        idx = torch.arange(m, device=points.device) * n // m
-        return idx.unsqueeze(0).expand(b, m).contiguous()
-    if mode == "random":
-        keys = torch.rand(b, n, generator=generator, device=points.device)
-        return keys.argsort(dim=1)[:, :m]
-    if mode == "fps":
-        start = torch.randint(0, n, (b,), generator=generator, device=points.device) if random_start else None
-        return farthest_point_sample(points, m, start=start)
-    raise ValueError(f"pool sampling: expected one of {POOL_SAMPLING_MODES}, got {mode!r}")
-
-
-# ------------------------------------------------------------------------------------ neighbour max op
-
-
-@contextmanager
-def _single_threaded():
-    """Run the enclosed torch ops on one intra-op thread (restored afterwards).
-
-    The chunk loops issue thousands of small ops; split over threads they gain little (about 10 % on two
-    cores), and when the cores are shared (data-loader workers, other jobs) every parallel region waits for a
-    descheduled thread, which made them up to 10 times slower.
-    """
-    threads = torch.get_num_threads()
-    if threads == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
-class _SupportMax(torch.autograd.Function):
-    """Chunked ``sum_s max_j ReLU(theta_ijs) * f_js`` (or ``sum_s ReLU(max_j theta_ijs)`` without features).
-
-    Inputs are flattened over the batch: rows R = B * N, ``neighbors`` holds global row indices. Each chunk
-    works in preallocated buffers (``out=`` and in-place ops) so that no memory is allocated per chunk.
-    """
-
-    @staticmethod
-    def forward(ctx, dirs, kernel, feats, neighbors, num_supports, chunk_elems):
-        r, k, _ = dirs.shape
-        sc = kernel.shape[1]
-        c = sc // num_supports
-        out = dirs.new_empty(r, c)
-        step = min(r, max(1, chunk_elems // (k * sc)))
-        theta_buf = dirs.new_empty(step * k, sc)
-        feat_buf = dirs.new_empty(step * k, sc) if feats is not None else None
-        vals_buf = dirs.new_empty(step, sc)
-        with _single_threaded():
-            for r0 in range(0, r, step):
-                p = min(r, r0 + step) - r0
-                theta = torch.mm(dirs[r0 : r0 + p].view(p * k, 3), kernel, out=theta_buf[: p * k])
-                vals = vals_buf[:p]
-                if feats is None:
-                    # ReLU is monotonic: max_j ReLU(theta) = ReLU(max_j theta).
-                    torch.amax(theta.view(p, k, sc), dim=1, out=vals).clamp_(min=0)
-                else:
-                    theta.clamp_(min=0)
-                    rows = neighbors[r0 : r0 + p].view(-1)
-                    fg = torch.index_select(feats, 0, rows, out=feat_buf[: p * k])
-                    torch.amax(theta.mul_(fg).view(p, k, sc), dim=1, out=vals)
-                torch.sum(vals.view(p, num_supports, c), dim=1, out=out[r0 : r0 + p])
-        ctx.save_for_backward(dirs, kernel, feats, neighbors)
-        ctx.num_supports = num_supports
-        ctx.step = step
-        return out
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad_out):
-        dirs, kernel, feats, neighbors = ctx.saved_tensors
-        s, step = ctx.num_supports, ctx.step
-        r, k, _ = dirs.shape
-        sc = kernel.shape[1]
-        need_kernel = ctx.needs_input_grad[1]
-        need_feats = feats is not None and ctx.needs_input_grad[2]
-        grad_kernel = torch.zeros_like(kernel) if need_kernel else None
-        grad_feats = torch.zeros_like(feats) if need_feats else None
-        grad_rep = grad_out.repeat(1, s)  # (R, S*C), support-major columns like the kernel
-        theta_buf = dirs.new_empty(step * k, sc)
-        feat_buf = dirs.new_empty(step * k, sc) if feats is not None else None
-        prod_buf = dirs.new_empty(step * k, sc) if feats is not None else None
-        vals_buf = dirs.new_empty(step, 1, sc)
-        cnt_buf = dirs.new_empty(step, 1, sc)
-        with _single_threaded():
-            for r0 in range(0, r, step):
-                p = min(r, r0 + step) - r0
-                d = dirs[r0 : r0 + p].view(p * k, 3)
-                theta = torch.mm(d, kernel, out=theta_buf[: p * k])
-                vals, cnt = vals_buf[:p], cnt_buf[:p]
-                g = grad_rep[r0 : r0 + p].view(p, 1, sc)
-                # sign(x - max) is 0 at the maxima and -1 elsewhere, so sign + 1 is a float one-hot of the
-                # maxima without bool ops (slow on CPU); tied maxima share the gradient (count = k + sum).
-                if feats is None:
-                    torch.amax(theta.view(p, k, sc), dim=1, keepdim=True, out=vals)
-                    sgn = theta.view(p, k, sc).sub_(vals).sign_()
-                    g = g * vals.sign_().clamp_(min=0) / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
-                    grad_theta = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g
-                else:
-                    theta.clamp_(min=0)
-                    fg = torch.index_select(feats, 0, neighbors[r0 : r0 + p].view(-1), out=feat_buf[: p * k])
-                    prod = torch.mul(theta, fg, out=prod_buf[: p * k]).view(p, k, sc)
-                    torch.amax(prod, dim=1, keepdim=True, out=vals)
-                    sgn = prod.sub_(vals).sign_()
-                    # A non-zero maximum comes from a neighbour with theta > 0 (ReLU derivative 1); a zero one
-                    # carries no gradient (ReLU(theta) = 0 there, up to measure-zero exact zeros of f).
-                    g = g * vals.sign_().abs_() / torch.sum(sgn, dim=1, keepdim=True, out=cnt).add_(k)
-                    w = torch.addcmul(g, sgn, g, out=sgn)  # (sign + 1) * g: gradient w.r.t. the product
-                    grad_theta = fg.mul_(w.view(p * k, sc)) if need_kernel else None
-                    if need_feats:
-                        grad_feats.index_add_(
-                            0, neighbors[r0 : r0 + p].view(-1), w.view(p * k, sc).mul_(theta)
-                        )
-                if need_kernel:
-                    grad_kernel.addmm_(d.t(), grad_theta.view(p * k, sc))
-        return None, grad_kernel, grad_feats, None, None, None
-
-
-def check_backend(backend: str) -> None:
-    """ValueError unless ``backend`` is one of :data:`KERNEL_BACKENDS`."""
-    if backend not in KERNEL_BACKENDS:
-        raise ValueError(f"3DGC kernel backend: expected one of {KERNEL_BACKENDS}, got {backend!r}")
-
-
-def _use_native(backend: str, *tensors: Tensor | None) -> bool:
-    check_backend(backend)
-    if backend == "torch":
-        return False
-    if not native_applicable(*tensors):
-        if backend == "native":
-            raise ValueError("3DGC kernel backend 'native' takes float32 CPU tensors only; use 'auto' or 'torch'")
-        return False
-    if backend == "native":
-        native_kernel()  # raises with the build error
-        return True
-    return native_kernel_error() is None
-
-
-def support_max(
-    directions: Tensor,
-    kernel: Tensor,
-    neighbors: Tensor,
-    num_supports: int,
-    support_features: Tensor | None = None,
-    order: Tensor | None = None,
-    chunk_elems: int | None = None,
-    backend: str = "auto",
-    centre: Tensor | None = None,
-) -> Tensor:
-    """Neighbour-max term of a 3DGC layer, without materialising (B, N, k, S*C).
-
-    With ``support_features`` f (graph conv; ``centre`` 0 when not given):
-    ``out[b,i,c] = centre[b,i,c] + sum_s max_j ReLU(<d_bij, kernel[:, s*C+c]>) * f[b, nbr_bij, s*C+c]``;
-    without (surface conv): ``out[b,i,c] = sum_s max_j ReLU(<d_bij, kernel[:, s*C+c]>)``.
-
-    Args:
-        directions: (B, N, k, 3) unit neighbour directions (no gradient is returned for them).
-        kernel: (3, S*C) unit support directions, support-major columns.
-        neighbors: (B, N, k) long indices into N.
-        num_supports: S.
-        support_features: optional (B, N, S*C) per-point support features (before gathering).
-        order: optional (B, N) permutation in which to process the points; a spatially coherent one
-            (:func:`spatial_order`) keeps the gathered feature rows of a chunk in cache. Speed only.
-        chunk_elems: values of the neighbour tensor processed at a time (default
-            :data:`DEFAULT_CHUNK_ELEMS`). Speed only, ``torch`` backend only.
-        backend: one of :data:`KERNEL_BACKENDS`. Speed only.
-        centre: optional (B, N, C) added to the output (the graph conv's centre term; the native kernel
-            adds it on the fly, which saves a pass over the output).
-
-    Returns:
-        (B, N, C).
-    """
-    b, n, k, _ = directions.shape
-    sc = kernel.shape[-1]
-    if kernel.shape != (3, sc) or sc % num_supports:
-        raise ValueError(
-            f"support_max: expected kernel (3, S*C) with S={num_supports}, got {tuple(kernel.shape)}"
-        )
-    if neighbors.shape != (b, n, k):
-        raise ValueError(f"support_max: expected neighbors {(b, n, k)}, got {tuple(neighbors.shape)}")
-    feats = None
-    if support_features is not None:
-        if support_features.shape != (b, n, sc):
-            raise ValueError(
-                f"support_max: expected support_features {(b, n, sc)}, got {tuple(support_features.shape)}"
-            )
-        feats = support_features.reshape(b * n, sc)
-    if centre is not None and centre.shape != (b, n, sc // num_supports):
-        raise ValueError(
-            f"support_max: expected centre {(b, n, sc // num_supports)}, got {tuple(centre.shape)}"
-        )
-    flat_nbr = _flat_index(neighbors, n).reshape(b * n, k)
-    dirs = directions.detach().reshape(b * n, k, 3)
-    flat_centre = None if centre is None else centre.reshape(b * n, -1)
-    if _use_native(backend, dirs, kernel, feats, flat_centre):
-        # The kernel works on one column block of an object at a time, which stays in cache whatever the
-        # point order, so ``order`` is not needed.
-        out = NativeSupportMax.apply(dirs, kernel, feats, flat_centre, flat_nbr, num_supports, n)
-        return out.view(b, n, -1)
-    if order is not None:
-        if order.shape != (b, n):
-            raise ValueError(f"support_max: expected order {(b, n)}, got {tuple(order.shape)}")
-        flat_order = _flat_index(order, n).reshape(-1)
-        dirs, flat_nbr = dirs.index_select(0, flat_order), flat_nbr.index_select(0, flat_order)
-    if chunk_elems is None:
-        chunk_elems = DEFAULT_CHUNK_ELEMS
-    out = _SupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, chunk_elems)
-    if order is not None:
-        inverse = torch.empty_like(flat_order)
-        inverse[flat_order] = torch.arange(b * n, device=flat_order.device)
-        out = out.index_select(0, inverse)
-    out = out.view(b, n, sc // num_supports)
-    return out if centre is None else out + centre
-
 
 # ---------------------------------------------------------------------------------------------- layers
 
@@ -677,7 +269,7 @@ class PointFeatures:
         points than a level has, that level is gathered first and projected afterwards. Several linear maps
         on the same points share the concatenation and index work. Without autograd and with the native
         kernels, the gathered sum and the ReLU are one pass over the output that the matmuls wrote
-        (:func:`~fsnet.models.components.gcn3d_native.native_gather_sum_`).
+        (:func:`~fsnet.ops.gather_sum_`).
 
         Args:
             weights: (C_out, channels), or a sequence of such matrices (C_out may differ).
@@ -719,7 +311,7 @@ class PointFeatures:
         direct_rows = [x if idx is None else gather_points(x, idx) for x, _, idx in direct]
         bag, offset = [], 0
         for x, _, idx in tabled:
-            bag.append(_flat_index(idx, x.shape[1]).reshape(-1) + offset)
+            bag.append(flat_index(idx, x.shape[1]).reshape(-1) + offset)
             offset += x.shape[0] * x.shape[1]
         bias_rows = (torch.arange(b, device=self.features[0].device) + offset).repeat_interleave(m)
         outs = []
@@ -734,7 +326,7 @@ class PointFeatures:
             ] + [(x.reshape(-1, x.shape[-1]), w_x.t()) for x, w_x in terms]
             inputs = [w, bias, table, *(x for term in direct_terms for x in term)]
             needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in inputs)
-            fused = bool(tabled and direct_terms) and not needs_grad and _use_native(self.backend, table, w)
+            fused = bool(tabled and direct_terms) and not needs_grad and use_native(self.backend, table, w)
             out = None
             if tabled and not fused:
                 # The gathered sum (with the bias) first; the direct levels' matmuls then accumulate into it
@@ -745,7 +337,7 @@ class PointFeatures:
             for rows, w_t in direct_terms:
                 out = rows @ w_t if out is None else out.addmm_(rows, w_t)
             if fused:  # the matmuls wrote out; the gathered rows and the ReLU in one pass over it
-                native_gather_sum_(out, table, torch.stack(cols, dim=1), relu)
+                gather_sum_(out, table, torch.stack(cols, dim=1), relu)
             elif relu:
                 out = F.relu(out, inplace=not needs_grad)
             outs.append(out.view(b, m, -1))
@@ -858,7 +450,7 @@ class GCN3DEncoder(nn.Module):
         float32 rounding of the matmul-based distances far below the point spacing. The pooling choice
         follows ``self.training`` (random parts draw from ``generator``, the global RNG when None).
         """
-        _check_points(points)
+        check_points(points)
         if points.shape[1] < self.min_points():
             raise ValueError(
                 f"GCN3DEncoder: expected at least {self.min_points()} points, got {points.shape[1]}"
@@ -881,7 +473,7 @@ class GCN3DEncoder(nn.Module):
             neighbors.append(nbr)
             directions.append(neighbor_directions(pts[lvl], nbr))
         up = [None] + [nearest_index(pts[0], pts[lvl], self.backend) for lvl in (1, 2)]
-        native = _use_native(self.backend, points)  # else support_max runs in torch ops, in these orders
+        native = use_native(self.backend, points)  # else support_max runs in torch ops, in these orders
         orders = [None if native else spatial_order(p) for p in pts]
         return Topology(pts, neighbors, directions, keep, up, orders)
 

@@ -1,4 +1,4 @@
-// Fused CPU kernel of the 3DGC neighbour max (fsnet.models.components.gcn3d.support_max).
+// Fused CPU kernel of the 3DGC neighbour max (fsnet.ops.support_max).
 //
 // For row i (a point of one object), neighbours j = 0..k-1 and support-major columns sc = s*C + c:
 //   theta_ijs = <d_ij, kernel[:, sc]>

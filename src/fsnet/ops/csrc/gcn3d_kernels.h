@@ -1,4 +1,4 @@
-// Declarations of the fused CPU kernels of the 3DGC network (fsnet.models.components.gcn3d_native).
+// Declarations of the fused CPU kernels of the 3DGC network (loaded by fsnet.ops.native).
 #pragma once
 
 #include <torch/extension.h>

@@ -1,6 +1,6 @@
 // k nearest neighbours of every point of a batch of clouds, the point itself excluded, nearest first
-// (fsnet.models.components.gcn3d.knn), and the nearest reference point of every query point
-// (fsnet.models.components.gcn3d.nearest_index, for nearest upsampling). Per point: all squared distances in
+// (fsnet.ops.knn), and the nearest reference point of every query point
+// (fsnet.ops.nearest_index, for nearest upsampling). Per point: all squared distances in
 // one vectorised pass over the cloud's coordinates stored as x, y, z rows (exact differences, no
 // |a|^2 + |b|^2 - 2ab cancellation). Then kNN keeps the k best in a sorted list, looking only at the
 // distances below a bound of the k-th best found beforehand, 16 at a time; nearest takes the first minimum.

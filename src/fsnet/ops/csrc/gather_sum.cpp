@@ -1,5 +1,6 @@
 // Sum of gathered table rows added to a matrix in place, optionally followed by ReLU
-// (fsnet.models.components.gcn3d.PointFeatures.project, the heads' first layers at inference):
+// (fsnet.ops.gather_sum_ in fsnet.models.components.gcn3d.PointFeatures.project, the heads' first layers
+// at inference):
 //   out[r, :] = act(out[r, :] + sum_g table[index[r, g], :])   (act: ReLU or the identity)
 // In torch ops that is embedding_bag (a new (R, C) tensor), an add and a ReLU: three passes over the
 // (R, C) output, which at the heads' widths (32000 x 1024 at batch 32) cost as much as a third of the layer's

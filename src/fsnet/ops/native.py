@@ -1,0 +1,81 @@
+"""Building and loading the compiled CPU kernels of the point-cloud ops (``csrc/``), on first use.
+
+The extension holds the neighbour max of :func:`fsnet.ops.support_max`, :func:`fsnet.ops.knn`,
+:func:`fsnet.ops.nearest_index` and :func:`fsnet.ops.gather_sum_`; each op calls it through
+:func:`native_kernel` when :func:`fsnet.ops.backend.use_native` says so.
+
+The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
+into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
+source version and CPU instruction set, which takes about a minute; later processes load it in well under
+a second. :func:`native_kernel_error` says why it cannot be used, if it cannot.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import warnings
+from pathlib import Path
+from types import ModuleType
+
+import torch
+
+SOURCE_DIR = Path(__file__).with_name("csrc")
+SOURCES = ("support_max.cpp", "knn.cpp", "gather_sum.cpp", "bindings.cpp")
+HEADERS = ("gcn3d_kernels.h", "simd.h")
+
+_ARCH_FLAGS = {
+    "AVX512": ["-mavx512f", "-mavx512bw", "-mavx512dq", "-mavx512vl", "-mfma", "-mavx2"],
+    "AVX2": ["-mavx2", "-mfma"],
+}
+"""Instruction-set flags per torch CPU capability; the capability is part of the build's name, so one
+extension cache shared by different machines (a network home directory) never serves the wrong code."""
+
+
+def _cpu_capability() -> str:
+    get = getattr(torch.backends.cpu, "get_cpu_capability", None)
+    return get() if get is not None else "DEFAULT"
+
+
+@functools.cache
+def _load() -> tuple[ModuleType | None, str | None]:
+    """(module, None) or (None, why it failed). Built at most once per process."""
+    try:
+        from torch.utils import cpp_extension
+
+        cpp_extension.verify_ninja_availability()
+        capability = _cpu_capability()
+        flags = _ARCH_FLAGS.get(capability, [])
+        text = b"".join((SOURCE_DIR / f).read_bytes() for f in (*SOURCES, *HEADERS))
+        digest = hashlib.sha1(text + " ".join(flags).encode()).hexdigest()[:12]
+        module = cpp_extension.load(
+            name=f"fsnet_gcn3d_{capability.lower()}_{digest}",
+            sources=[str(SOURCE_DIR / f) for f in SOURCES],
+            extra_include_paths=[str(SOURCE_DIR)],
+            extra_cflags=["-O3", "-fopenmp", *flags],
+            extra_ldflags=["-fopenmp"],
+            verbose=False,
+        )
+        return module, None
+    except Exception as err:  # noqa: BLE001 - any build failure means "use the torch formulation"
+        reason = f"{type(err).__name__}: {err}".strip()
+        warnings.warn(
+            f"fsnet: the native 3DGC kernel could not be built ({reason}); the torch formulation is used "
+            "(same results, several times slower on CPU)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None, reason
+
+
+def native_kernel_error() -> str | None:
+    """None when the compiled kernel is usable, else the reason (compiler, ninja, build error)."""
+    return _load()[1]
+
+
+def native_kernel() -> ModuleType:
+    """The compiled extension; RuntimeError naming the reason when it cannot be built."""
+    module, error = _load()
+    if module is None:
+        raise RuntimeError(f"the native 3DGC kernels ({SOURCE_DIR}) could not be built: {error}")
+    return module
