@@ -293,3 +293,59 @@ def test_input_errors():
         FSNet(encoder="dgcnn")
     with pytest.raises(ValueError, match="rotation head"):
         FSNet.tiny(rotation_head="quaternion")
+
+
+# ------------------------------------------------------------------- native kernels against torch ops
+
+
+def _tiny_on(backend, **kw):
+    torch.manual_seed(0)
+    model = FSNet.tiny(kernel_backend=backend, **kw)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    return model
+
+
+@pytest.mark.usefixtures("needs_native")
+@pytest.mark.parametrize("train", [False, True])
+def test_network_outputs_and_gradients_equal_across_backends(train):
+    g = torch.Generator().manual_seed(3)
+    pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    cat = torch.randint(0, 6, (3,), generator=g)
+    mask = torch.rand(3, 256, generator=g) < 0.5
+    outs, grads = {}, {}
+    for backend in ("native", "torch"):
+        model = _tiny_on(backend).train(train)
+        torch.manual_seed(5)
+        out = model(pts, cat, mask if train else None)
+        loss = sum(out[k].square().mean() for k in ("seg_logits", "recon", "green", "red", "t_residual"))
+        outs[backend], grads[backend] = out, torch.autograd.grad(loss, list(model.parameters()))
+    for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
+        assert torch.allclose(outs["native"][k], outs["torch"][k], atol=1e-4), k
+    for a, b in zip(grads["native"], grads["torch"], strict=True):
+        # float32 rounding, amplified by batch statistics over 3 objects: 1e-3 of the largest gradient
+        assert torch.allclose(a, b, atol=2e-3 * max(1.0, b.abs().max().item())), (a - b).abs().max()
+
+
+@pytest.mark.usefixtures("needs_native")
+@pytest.mark.parametrize("rot_coords", [False, True])
+def test_network_inference_without_autograd_equals_across_backends(rot_coords):
+    # Without autograd the native backend fuses the heads' gathers (the deployment copy too).
+    g = torch.Generator().manual_seed(4)
+    pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    cat = torch.randint(0, 6, (3,), generator=g)
+    outs = {}
+    with torch.no_grad():
+        for backend in ("native", "torch"):
+            model = _tiny_on(backend, rot_coords=rot_coords).eval()
+            outs[backend], outs[backend + " deployed"] = model(pts, cat), model.fused_for_inference()(pts, cat)
+    for name in ("native", "native deployed", "torch deployed"):
+        for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
+            assert torch.allclose(outs[name][k], outs["torch"][k], atol=1e-4), (name, k)
+
+
+def test_fsnet_rejects_an_unknown_kernel_backend():
+    with pytest.raises(ValueError, match="backend"):
+        FSNet.tiny(kernel_backend="gpu")

@@ -164,7 +164,7 @@ class FSNet(nn.Module):
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
         kernel_backend: how the 3DGC neighbour max, kNN and nearest upsampling run (speed only): ``auto``
             (the compiled CPU kernels where they build, else torch ops), ``native``, ``torch``; see
-            :data:`fsnet.models.components.gcn3d.KERNEL_BACKENDS`.
+            :data:`fsnet.ops.backend.KERNEL_BACKENDS`.
     """
 
     def __init__(
