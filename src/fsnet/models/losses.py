@@ -5,7 +5,8 @@
   observed object points minus T (both metres, camera orientation).
 - ``L_rot`` (decoupled head): ``(1 - cos(green)) + lambda_r (1 - cos(red))``, the paper's cosine similarity
   written as a loss to minimise; ``lambda_r = 0`` for circularly symmetric objects (bottle, bowl, can, mug with
-  hidden handle), whose red vector is undefined. G2L head: MSE of the 8 object-centred box corners.
+  hidden handle), whose red vector is undefined. G2L head: MSE of the 8 object-centred box corners
+  (:func:`~fsnet.models.components.rotation_heads.box_corner_targets`).
 - ``L_res``: MSE of the translation and size residuals (metres). The translation residual is relative to the
   centroid of the points the heads used (ground-truth or predicted mask), so its target is ``T - centroid``
   and the term is computed as the MSE of ``translation = centroid + residual`` against ``T``.
@@ -20,8 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fsnet.geometry.boxes import box_corners
 from fsnet.models.components.chamfer import chamfer_distance
+from fsnet.models.components.rotation_heads import box_corner_targets
 
 LOSS_TERMS: tuple[str, ...] = ("seg", "rec", "rot", "res")
 
@@ -65,8 +66,7 @@ class FSNetLoss(nn.Module):
         rec = chamfer_distance(outputs["recon"], batch["recon_target"], x_weights=object_points,
                                y_weights=object_points).mean()
         if "corners" in outputs:
-            corners = box_corners(batch["size"]) @ batch["R"].transpose(-1, -2)
-            rot = F.mse_loss(outputs["corners"], corners)
+            rot = F.mse_loss(outputs["corners"], box_corner_targets(batch["R"], batch["size"]))
         else:
             red_weight = torch.where(batch["symmetric"], 0.0, self.red_weight).to(outputs["green"].dtype)
             rot = (cosine_loss(outputs["green"], batch["green"])
