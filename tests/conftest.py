@@ -1,11 +1,14 @@
-"""Fixtures shared by the test folders: small point clouds, the native kernels."""
+"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from hydra.utils import get_class
+from omegaconf import OmegaConf
 
 from fsnet.ops import native_kernel_error
+from fsnet.utils.config import compose_config
 
 
 @pytest.fixture
@@ -26,3 +29,17 @@ def needs_native():
     if error is not None:
         pytest.skip(f"native kernel not buildable here: {error}")
 
+
+@pytest.fixture(scope="session")
+def tiny_net_config():
+    """``model.net`` of ``model=fsnet_tiny`` (``conf/model/fsnet_tiny.yaml``), composed as training does."""
+    return compose_config("train", ["model=fsnet_tiny"]).model.net
+
+
+@pytest.fixture
+def tiny_fsnet(tiny_net_config):
+    """``make(**overrides)``: the tiny preset's FSNet, keyword arguments overriding the config's (called
+    directly, not through ``hydra.utils.instantiate``, so that its errors reach the test unwrapped)."""
+    kwargs = OmegaConf.to_container(tiny_net_config, resolve=True)
+    target = get_class(kwargs.pop("_target_"))
+    return lambda **overrides: target(**{**kwargs, **overrides})

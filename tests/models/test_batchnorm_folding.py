@@ -6,7 +6,6 @@ import pytest
 import torch
 
 from fsnet.models.components.batchnorm_folding import fold_batchnorms_, fold_into_linear, linear_bn, linear_bn_max
-from fsnet.models.components.fsnet_net import FSNet
 from fsnet.models.components.pointnet import PointMLP
 
 
@@ -60,9 +59,9 @@ def test_fold_batchnorms_replaces_the_norms_and_keeps_the_outputs():
 
 
 @pytest.mark.parametrize("rotation_head", ["decoupled", "g2l"])
-def test_fused_for_inference_is_a_snapshot_with_the_same_outputs(rotation_head):
+def test_fused_for_inference_is_a_snapshot_with_the_same_outputs(tiny_fsnet, rotation_head):
     torch.manual_seed(0)
-    net = FSNet.tiny(rotation_head=rotation_head, rot_coords=True)
+    net = tiny_fsnet(rotation_head=rotation_head, rot_coords=True)
     _randomise_statistics(net, seed=1)
     g = torch.Generator().manual_seed(2)
     points = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])

@@ -7,15 +7,16 @@ import functools
 import pytest
 import torch
 
-from fsnet.models.components.fsnet_net import FSNet
 from fsnet.models.fsnet_module import FSNetModule
 from fsnet.models.losses import FSNetLoss
 
 
 @pytest.mark.parametrize("heads_on_gt_mask", [True, False])
-def test_heads_get_the_mask_the_switch_names_in_training_and_the_predicted_one_in_evaluation(heads_on_gt_mask):
+def test_heads_get_the_mask_the_switch_names_in_training_and_the_predicted_one_in_evaluation(
+    tiny_fsnet, heads_on_gt_mask
+):
     torch.manual_seed(0)
-    module = FSNetModule(FSNet.tiny(), FSNetLoss(), functools.partial(torch.optim.Adam, lr=1e-3),
+    module = FSNetModule(tiny_fsnet(), FSNetLoss(), functools.partial(torch.optim.Adam, lr=1e-3),
                          heads_on_gt_mask=heads_on_gt_mask)
     batch = {"points": torch.randn(2, 256, 3) * 0.05 + torch.tensor([0.0, 0.0, 0.6]),
              "category": torch.tensor([0, 4]), "labels": (torch.rand(2, 256) > 0.5).long()}

@@ -37,14 +37,20 @@ def _inputs(b=3, n=N, seed=0, dtype=torch.float64):
     return pts, cat, mask
 
 
-def _model(seed=0, **kw):
-    torch.manual_seed(seed)
-    model = FSNet.tiny(**kw).double()
-    for m in model.modules():  # non-trivial running statistics so eval mode is a real test
-        if isinstance(m, torch.nn.BatchNorm1d):
-            m.running_mean.uniform_(-0.2, 0.2)
-            m.running_var.uniform_(0.5, 2.0)
-    return model
+@pytest.fixture
+def tiny_model(tiny_fsnet):
+    """``make(seed=0, **kw)``: the tiny preset in float64, non-trivial running statistics."""
+
+    def make(seed=0, **kw):
+        torch.manual_seed(seed)
+        model = tiny_fsnet(**kw).double()
+        for m in model.modules():  # non-trivial running statistics so eval mode is a real test
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+        return model
+
+    return make
 
 
 def _loss(out):
@@ -58,8 +64,8 @@ def _loss(out):
 
 
 @pytest.mark.parametrize("kw", ABLATIONS)
-def test_output_shapes(kw):
-    model = _model(**kw).eval()
+def test_output_shapes(tiny_model, kw):
+    model = tiny_model(**kw).eval()
     pts, cat, mask = _inputs()
     out = model(pts, cat, mask)
     b, m = 3, model.num_head_points
@@ -75,9 +81,9 @@ def test_output_shapes(kw):
     "kw", ABLATIONS + [dict(eval_pool_sampling="fps", train_pool_sampling="fps"), dict(rot_coords=True)]
 )
 @pytest.mark.parametrize("train", [False, True])
-def test_fast_equals_straightforward_outputs_and_gradients(kw, train):
+def test_fast_equals_straightforward_outputs_and_gradients(tiny_model, kw, train):
     straightforward = _straightforward()
-    model = _model(**kw).train(train)
+    model = tiny_model(**kw).train(train)
     pts, cat, mask = _inputs(seed=1)
     gt = mask if train else None
     torch.manual_seed(7)  # dropout, pooling and selection draw in the same order in both
@@ -98,23 +104,23 @@ def test_fast_equals_straightforward_outputs_and_gradients(kw, train):
 
 
 @pytest.mark.parametrize("kw", ABLATIONS + [dict(rot_coords=True)])
-def test_gradients_reach_all_parameters(kw):
-    model = _model(**kw).eval()  # eval: BatchNorm uses running stats, so biases before it get gradients too
+def test_gradients_reach_all_parameters(tiny_model, kw):
+    model = tiny_model(**kw).eval()  # eval: BatchNorm uses running stats, so biases before it get gradients too
     pts, cat, mask = _inputs(seed=2)
     _loss(model(pts, cat, mask)).backward()
     dead = [n for n, p in model.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
     assert dead == []
 
 
-def test_training_step_gradients_finite_and_present():
-    model = _model().train()
+def test_training_step_gradients_finite_and_present(tiny_model):
+    model = tiny_model().train()
     pts, cat, mask = _inputs(seed=3)
     _loss(model(pts, cat, mask, generator=torch.Generator().manual_seed(0))).backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
 
 
-def test_eval_is_deterministic_and_training_is_seeded():
-    model = _model().eval()
+def test_eval_is_deterministic_and_training_is_seeded(tiny_model):
+    model = tiny_model().eval()
     pts, cat, _ = _inputs(seed=4)
     a, b = model(pts, cat), model(pts, cat)
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -127,8 +133,8 @@ def test_eval_is_deterministic_and_training_is_seeded():
     assert not torch.equal(outs[0]["seg_logits"], outs[2]["seg_logits"])  # the pooling choice changed
 
 
-def test_training_gradients_are_reproducible():
-    model = _model().train()
+def test_training_gradients_are_reproducible(tiny_model):
+    model = tiny_model().train()
     pts, cat, mask = _inputs(seed=10)
     grads = []
     for _ in range(2):
@@ -147,10 +153,10 @@ def test_parameter_count_at_paper_widths():
     assert 2 * 1.6e6 < count_parameters(model.rotation_head) < 2 * 1.7e6  # two decoders of ~1.65 M
 
 
-def test_permutation_equivariance_with_fps_pooling():
-    model = _model(eval_pool_sampling="fps").eval()
+def test_permutation_equivariance_with_fps_pooling(tiny_model):
+    model = tiny_model(eval_pool_sampling="fps").eval()
     pts, cat, mask = _inputs(seed=5)
-    mask[:, 100:] = False  # <= num_head_points object points: the selection covers all of them
+    mask[:, model.num_head_points :] = False  # <= num_head_points object points: the selection covers all
     perm = torch.randperm(N, generator=torch.Generator().manual_seed(0))
     a, b = model(pts, cat, mask), model(pts[:, perm], cat, mask[:, perm])
     for k in ("seg_logits", "recon"):
@@ -160,8 +166,8 @@ def test_permutation_equivariance_with_fps_pooling():
 
 
 @pytest.mark.parametrize("rot_coords", [False, True])
-def test_shift_invariance_of_the_3dgc_network(rot_coords):
-    model = _model(rot_coords=rot_coords).eval()
+def test_shift_invariance_of_the_3dgc_network(tiny_model, rot_coords):
+    model = tiny_model(rot_coords=rot_coords).eval()
     pts, cat, mask = _inputs(seed=6)
     shift = torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64)
     a, b = model(pts, cat, mask), model(pts + shift, cat, mask)
@@ -170,8 +176,8 @@ def test_shift_invariance_of_the_3dgc_network(rot_coords):
     assert torch.allclose(a["translation"] + shift, b["translation"], atol=1e-9)
 
 
-def test_rotation_changes_the_rotation_outputs():
-    model = _model().eval()
+def test_rotation_changes_the_rotation_outputs(tiny_model):
+    model = tiny_model().eval()
     pts, cat, mask = _inputs(seed=7)
     q, _ = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
     centre = pts.mean(dim=1, keepdim=True)
@@ -179,8 +185,8 @@ def test_rotation_changes_the_rotation_outputs():
     assert (model(pts, cat, mask)["green"] - model(rotated, cat, mask)["green"]).abs().max() > 1e-4
 
 
-def test_rotation_coords_are_scale_invariant_and_matter():
-    model, plain = _model(rot_coords=True).eval(), _model().eval()
+def test_rotation_coords_are_scale_invariant_and_matter(tiny_model):
+    model, plain = tiny_model(rot_coords=True).eval(), tiny_model().eval()
     pts, cat, mask = _inputs(seed=8)
     centre = pts.mean(dim=1, keepdim=True)
     scaled = (pts - centre) * 1.7 + centre
@@ -195,20 +201,20 @@ def test_rotation_coords_are_scale_invariant_and_matter():
     assert (model(pts, cat, mask)["green"] - a["green"]).abs().max() > 1e-6
 
 
-def test_metric_output_unit_scales_exactly_the_length_outputs():
+def test_metric_output_unit_scales_exactly_the_length_outputs(tiny_model, tiny_fsnet):
     pts, cat, mask = _inputs(seed=9)
-    metres, decimetres = _model(metric_output_unit=1.0).eval(), _model(metric_output_unit=0.1).eval()
+    metres, decimetres = tiny_model(metric_output_unit=1.0).eval(), tiny_model(metric_output_unit=0.1).eval()
     a, b = metres(pts, cat, mask), decimetres(pts, cat, mask)  # same weights (same seed)
     for k in ("recon", "t_residual", "size_residual"):
         assert torch.allclose(b[k], 0.1 * a[k], atol=1e-12), k
     for k in ("seg_logits", "green", "red"):
         assert torch.allclose(b[k], a[k], atol=1e-12), k
     with pytest.raises(ValueError, match="metric_output_unit"):
-        FSNet.tiny(metric_output_unit=0.0)
+        tiny_fsnet(metric_output_unit=0.0)
 
 
-def test_predicted_mask_used_without_ground_truth():
-    model = _model().eval()
+def test_predicted_mask_used_without_ground_truth(tiny_model):
+    model = tiny_model().eval()
     pts, cat, _ = _inputs(seed=8)
     out = model(pts, cat)
     seg = out["seg_logits"]
@@ -261,8 +267,8 @@ def test_kabsch_recovers_rotation_from_box_corners():
     assert torch.allclose(corners[0, 3] - corners[0].mean(0), rot[0] @ box_corners(size[0])[3])
 
 
-def test_g2l_outputs_green_red_as_rotation_columns():
-    model = _model(rotation_head="g2l").eval()
+def test_g2l_outputs_green_red_as_rotation_columns(tiny_model):
+    model = tiny_model(rotation_head="g2l").eval()
     pts, cat, mask = _inputs(seed=9)
     out = model(pts, cat, mask)
     assert torch.allclose(out["rotation"], rotation_from_box_corners(out["corners"]))
@@ -274,8 +280,8 @@ def test_g2l_outputs_green_red_as_rotation_columns():
 # -------------------------------------------------------------------------------------------- errors
 
 
-def test_input_errors():
-    model = _model().eval()
+def test_input_errors(tiny_model, tiny_fsnet):
+    model = tiny_model().eval()
     pts, cat, mask = _inputs()
     with pytest.raises(ValueError, match="points: expected float"):
         model(pts[..., :2], cat)
@@ -292,32 +298,38 @@ def test_input_errors():
     with pytest.raises(ValueError, match="encoder"):
         FSNet(encoder="dgcnn")
     with pytest.raises(ValueError, match="rotation head"):
-        FSNet.tiny(rotation_head="quaternion")
+        tiny_fsnet(rotation_head="quaternion")
 
 
 # ------------------------------------------------------------------- native kernels against torch ops
 
 
-def _tiny_on(backend, **kw):
-    torch.manual_seed(0)
-    model = FSNet.tiny(kernel_backend=backend, **kw)
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm1d):
-            m.running_mean.uniform_(-0.2, 0.2)
-            m.running_var.uniform_(0.5, 2.0)
-    return model
+@pytest.fixture
+def tiny_on(tiny_fsnet):
+    """``make(backend, **kw)``: the tiny preset in float32 on a kernel backend, non-trivial running statistics."""
+
+    def make(backend, **kw):
+        torch.manual_seed(0)
+        model = tiny_fsnet(kernel_backend=backend, **kw)
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+        return model
+
+    return make
 
 
 @pytest.mark.usefixtures("needs_native")
 @pytest.mark.parametrize("train", [False, True])
-def test_network_outputs_and_gradients_equal_across_backends(train):
+def test_network_outputs_and_gradients_equal_across_backends(tiny_on, train):
     g = torch.Generator().manual_seed(3)
     pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
     cat = torch.randint(0, 6, (3,), generator=g)
     mask = torch.rand(3, 256, generator=g) < 0.5
     outs, grads = {}, {}
     for backend in ("native", "torch"):
-        model = _tiny_on(backend).train(train)
+        model = tiny_on(backend).train(train)
         torch.manual_seed(5)
         out = model(pts, cat, mask if train else None)
         loss = sum(out[k].square().mean() for k in ("seg_logits", "recon", "green", "red", "t_residual"))
@@ -331,7 +343,7 @@ def test_network_outputs_and_gradients_equal_across_backends(train):
 
 @pytest.mark.usefixtures("needs_native")
 @pytest.mark.parametrize("rot_coords", [False, True])
-def test_network_inference_without_autograd_equals_across_backends(rot_coords):
+def test_network_inference_without_autograd_equals_across_backends(tiny_on, rot_coords):
     # Without autograd the native backend fuses the heads' gathers (the deployment copy too).
     g = torch.Generator().manual_seed(4)
     pts = torch.randn(3, 256, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
@@ -339,13 +351,13 @@ def test_network_inference_without_autograd_equals_across_backends(rot_coords):
     outs = {}
     with torch.no_grad():
         for backend in ("native", "torch"):
-            model = _tiny_on(backend, rot_coords=rot_coords).eval()
+            model = tiny_on(backend, rot_coords=rot_coords).eval()
             outs[backend], outs[backend + " deployed"] = model(pts, cat), model.fused_for_inference()(pts, cat)
     for name in ("native", "native deployed", "torch deployed"):
         for k in ("seg_logits", "recon", "green", "red", "t_residual", "size_residual"):
             assert torch.allclose(outs[name][k], outs["torch"][k], atol=1e-4), (name, k)
 
 
-def test_fsnet_rejects_an_unknown_kernel_backend():
+def test_fsnet_rejects_an_unknown_kernel_backend(tiny_fsnet):
     with pytest.raises(ValueError, match="backend"):
-        FSNet.tiny(kernel_backend="gpu")
+        tiny_fsnet(kernel_backend="gpu")

@@ -221,16 +221,6 @@ class FSNet(nn.Module):
             num_categories, res_widths, res_fc_widths, res_dropout, metric_output_unit
         )
 
-    @classmethod
-    def tiny(cls, **overrides) -> FSNet:
-        """Small preset (widths / 8, 128 head points) for tests and CPU demos on ~256 input points."""
-        kwargs = dict(
-            encoder_widths=(16, 16, 32, 32, 64), seg_widths=(64, 64), rot_widths=(128, 32), rot_fc_width=32,
-            res_widths=(16, 32, 64), res_fc_widths=(32, 16), num_head_points=128,
-        )  # fmt: skip
-        kwargs.update(overrides)
-        return cls(**kwargs)
-
     def fused_for_inference(self) -> FSNet:
         """A copy for deployment: every head BatchNorm folded into its linear map once (eval-mode
         statistics), so no forward pays the per-call fold (a pass over every head weight matrix, about 4.4 M
