@@ -13,13 +13,7 @@ from torch import Tensor, nn
 
 from fsnet.models.components.batchnorm_folding import linear_bn, linear_bn_max
 from fsnet.models.components.gcn3d import PointFeatures
-
-
-def _check_points(points: Tensor) -> None:
-    if points.dim() != 3 or points.shape[-1] != 3 or not points.is_floating_point():
-        raise ValueError(
-            f"expected float points of shape (B, N, 3), got {tuple(points.shape)} {points.dtype}"
-        )
+from fsnet.ops import check_points
 
 
 class PointMLP(nn.Module):
@@ -95,7 +89,7 @@ class PointNetEncoder(nn.Module):
         Returns:
             :class:`PointFeatures` with every layer at level 0.
         """
-        _check_points(points)
+        check_points(points)
         centred = points - points.mean(dim=1, keepdim=True)
         feats = self.mlp(centred, return_all=True)
         return PointFeatures(
@@ -151,7 +145,7 @@ class ResidualPointNet(nn.Module):
         Returns:
             ``(t_residual, size_residual)``, each (B, 3) metres.
         """
-        _check_points(points)
+        check_points(points)
         if one_hot.shape != (points.shape[0], self.num_categories):
             raise ValueError(
                 f"ResidualPointNet: expected one_hot {(points.shape[0], self.num_categories)}, "
