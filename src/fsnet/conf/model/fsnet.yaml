@@ -27,7 +27,8 @@ net:
   num_head_points: 1000
   metric_output_unit: 0.1   # metres per output unit of recon points and residuals (decimetres; 1: metres)
   rot_coords: false         # true: rotation decoders also see the centred, RMS-normalised point coordinates
-  kernel_backend: auto      # 3DGC neighbour max, kNN, nearest: auto (compiled CPU kernels if they build) | native | torch
+  kernel_backend: auto      # fsnet.ops.backend: 3DGC neighbour max, kNN, nearest, heads' gathers: auto (compiled CPU
+                            # kernels if they build) | native | torch
 
 loss:
   _target_: fsnet.models.losses.FSNetLoss
