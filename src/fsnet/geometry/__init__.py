@@ -32,6 +32,7 @@ from fsnet.geometry.pose_error import (
 from fsnet.geometry.rotation import (
     axis_angle_to_matrix,
     geodesic_angle,
+    normalize_vectors,
     random_rotation,
     rotation_about_y,
     rotation_from_vectors,

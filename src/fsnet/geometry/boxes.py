@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from fsnet.geometry.camera import project_points
+from fsnet.geometry.checks import as_float_tensor, check_trailing_shape
 
 # Sign of (x, y, z) of each corner, in the order of the NOCS ``get_3d_bbox``. The order matters: the
 # legacy NOCS IoU compares corner k of one box with corner k of the other.
@@ -34,19 +35,6 @@ _EDGES: tuple[tuple[int, int], ...] = (
     (0, 2), (1, 3), (4, 6), (5, 7),
     (0, 4), (1, 5), (2, 6), (3, 7),
 )
-
-
-def _as_float_tensor(x) -> torch.Tensor:
-    t = torch.as_tensor(x)
-    if not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
-    return t
-
-
-def _check_trailing(t: torch.Tensor, trailing: tuple[int, ...], name: str, what: str) -> None:
-    n = len(trailing)
-    if t.dim() < n or tuple(t.shape[t.dim() - n:]) != trailing:
-        raise ValueError(f"{name}: expected shape {what}, got {tuple(t.shape)}")
 
 
 def corner_signs(dtype: torch.dtype = torch.float32, device=None) -> torch.Tensor:
@@ -70,8 +58,8 @@ def box_corners(size) -> torch.Tensor:
     Returns:
         (..., 8, 3) corners, same unit and dtype as ``size``.
     """
-    size = _as_float_tensor(size)
-    _check_trailing(size, (3,), "size", "(..., 3)")
+    size = as_float_tensor(size)
+    check_trailing_shape(size, (3,), "size")
     signs = corner_signs(size.dtype, size.device)
     return signs * (0.5 * size).unsqueeze(-2)
 
@@ -95,12 +83,12 @@ def transform_points(points, RT) -> torch.Tensor:
     Returns:
         (..., N, 3) transformed points ``(RT @ [p; 1])[:3] / (RT @ [p; 1])[3]``.
     """
-    points = _as_float_tensor(points)
-    RT = _as_float_tensor(RT)
-    _check_trailing(points, (3,), "points", "(..., N, 3)")
+    points = as_float_tensor(points)
+    RT = as_float_tensor(RT)
+    check_trailing_shape(points, (3,), "points", "(..., N, 3)")
     if points.dim() < 2:
         raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
-    _check_trailing(RT, (4, 4), "RT", "(..., 4, 4)")
+    check_trailing_shape(RT, (4, 4), "RT")
     dtype = torch.promote_types(points.dtype, RT.dtype)
     points, RT = points.to(dtype), RT.to(dtype)
     hom = points @ RT[..., :3, :3].transpose(-1, -2) + RT[..., None, :3, 3]
@@ -119,14 +107,14 @@ def make_rt(R, t, scale=None) -> torch.Tensor:
     Returns:
         (..., 4, 4) transforms; leading dims are the broadcast of those of the inputs.
     """
-    R = _as_float_tensor(R)
-    t = _as_float_tensor(t)
-    _check_trailing(R, (3, 3), "R", "(..., 3, 3)")
-    _check_trailing(t, (3,), "t", "(..., 3)")
+    R = as_float_tensor(R)
+    t = as_float_tensor(t)
+    check_trailing_shape(R, (3, 3), "R")
+    check_trailing_shape(t, (3,), "t")
     dtype = torch.promote_types(R.dtype, t.dtype)
     lead = [R.shape[:-2], t.shape[:-1]]
     if scale is not None:
-        scale = _as_float_tensor(scale)
+        scale = as_float_tensor(scale)
         dtype = torch.promote_types(dtype, scale.dtype)
         lead.append(scale.shape)
     batch = torch.broadcast_shapes(*lead)

@@ -10,18 +10,7 @@ from __future__ import annotations
 
 import torch
 
-
-def _check_last4(boxes: torch.Tensor, name: str) -> None:
-    if not isinstance(boxes, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor of shape (..., 4), got {type(boxes).__name__}")
-    if boxes.dim() < 1 or boxes.shape[-1] != 4:
-        raise ValueError(f"{name}: expected shape (..., 4), got {tuple(boxes.shape)}")
-
-
-def _check_n4(boxes: torch.Tensor, name: str) -> None:
-    _check_last4(boxes, name)
-    if boxes.dim() != 2:
-        raise ValueError(f"{name}: expected shape (N, 4), got {tuple(boxes.shape)}")
+from fsnet.geometry.checks import check_boxes_2d
 
 
 def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
@@ -33,7 +22,7 @@ def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 4) ``(cx, cy, w, h)``, same units and dtype.
     """
-    _check_last4(boxes, "boxes")
+    check_boxes_2d(boxes, "boxes")
     x1, y1, x2, y2 = boxes.unbind(-1)
     return torch.stack(((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1), dim=-1)
 
@@ -47,7 +36,7 @@ def cxcywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 4) xyxy, same units and dtype.
     """
-    _check_last4(boxes, "boxes")
+    check_boxes_2d(boxes, "boxes")
     cx, cy, w, h = boxes.unbind(-1)
     return torch.stack((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), dim=-1)
 
@@ -61,7 +50,7 @@ def box_area(boxes: torch.Tensor) -> torch.Tensor:
     Returns:
         (...) areas (squared units of the boxes).
     """
-    _check_last4(boxes, "boxes")
+    check_boxes_2d(boxes, "boxes")
     return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
 
 
@@ -83,8 +72,8 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     Returns:
         (N, M) IoU in [0, 1]; 0 where the union is 0 (two empty boxes).
     """
-    _check_n4(a, "a")
-    _check_n4(b, "b")
+    check_boxes_2d(a, "a", flat=True)
+    check_boxes_2d(b, "b", flat=True)
     inter, union = _inter_union(a[:, None, :], b[None, :, :])
     return torch.where(union > 0, inter / torch.where(union > 0, union, torch.ones_like(union)),
                        torch.zeros_like(inter))
@@ -103,8 +92,8 @@ def generalized_box_iou_pairwise(a: torch.Tensor, b: torch.Tensor, eps: float = 
     Returns:
         (...) GIoU in (-1, 1].
     """
-    _check_last4(a, "a")
-    _check_last4(b, "b")
+    check_boxes_2d(a, "a")
+    check_boxes_2d(b, "b")
     inter, union = _inter_union(a, b)
     iou = inter / (union + eps)
     cw = torch.maximum(a[..., 2], b[..., 2]) - torch.minimum(a[..., 0], b[..., 0])
@@ -138,7 +127,7 @@ def _cluster_keep(overlap: torch.Tensor, iou_threshold: float) -> torch.Tensor:
 
 
 def _check_nms_inputs(boxes: torch.Tensor, scores: torch.Tensor) -> None:
-    _check_n4(boxes, "boxes")
+    check_boxes_2d(boxes, "boxes", flat=True)
     if not isinstance(scores, torch.Tensor) or scores.shape != (boxes.shape[0],):
         shape = tuple(scores.shape) if isinstance(scores, torch.Tensor) else type(scores).__name__
         raise ValueError(f"scores: expected shape ({boxes.shape[0]},) to match boxes, got {shape}")

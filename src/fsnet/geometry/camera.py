@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
-from fsnet.geometry.rotation import _check_vectors, _require_float
+from fsnet.geometry.checks import check_intrinsics, check_vectors
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -64,21 +64,9 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
 
 def nocs_real_intrinsics(dtype: torch.dtype | None = None,
                          device: torch.device | str | None = None) -> torch.Tensor:
-    """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``."""
+    """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``.
+    """
     return intrinsics_from_dict(NOCS_REAL_INTRINSICS, dtype=dtype, device=device)
-
-
-def _check_intrinsics(K: object, name: str = "K") -> torch.Tensor:
-    K = torch.as_tensor(K) if isinstance(K, np.ndarray) else K
-    K = _require_float(K, name)
-    if K.ndim < 2 or tuple(K.shape[-2:]) != (3, 3):
-        raise ValueError(f"{name}: expected shape (3, 3) or (..., 3, 3), got {tuple(K.shape)}")
-    last = K[..., 2, :]
-    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
-    if not torch.allclose(last, expected.expand_as(last)):
-        # A transposed K puts (cx, cy, 1) in its last row; catch that here rather than get garbage.
-        raise ValueError(f"{name}: last row must be [0, 0, 1] (is K transposed?), got {last.tolist()}")
-    return K
 
 
 def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = None,
@@ -111,7 +99,7 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
     if depth_t.ndim != 2:
         raise ValueError(f"depth: expected shape (H, W), got {tuple(depth_t.shape)}")
     K_in = K
-    K = _check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
+    K = check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
     if K.ndim != 2:
         raise ValueError(f"K: expected shape (3, 3), got {tuple(K.shape)}")
     if dtype is None:
@@ -153,10 +141,10 @@ def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., N, 2) pixel coordinates (u, v) = (column, row), in points' dtype.
     """
-    points = _check_vectors(points, "points")
+    points = check_vectors(points, "points")
     if points.ndim < 2:
         raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
-    K = _check_intrinsics(K).to(dtype=points.dtype, device=points.device)
+    K = check_intrinsics(K).to(dtype=points.dtype, device=points.device)
     try:
         p = points @ K.transpose(-1, -2)
     except RuntimeError:

@@ -37,6 +37,7 @@ import math
 import torch
 
 from fsnet.geometry.boxes import corner_signs
+from fsnet.geometry.checks import check_trailing_shape
 
 MODES: tuple[str, ...] = ("exact", "aabb", "nocs_legacy")
 """Names accepted by ``iou_3d(mode=...)``."""
@@ -413,11 +414,7 @@ def iou_3d(RT_1, size_1, RT_2, size_2, mode: str = "exact", symmetric=None, *,
     tensors = {}
     for name, x, trailing in (("RT_1", RT_1, (4, 4)), ("size_1", size_1, (3,)),
                               ("RT_2", RT_2, (4, 4)), ("size_2", size_2, (3,))):
-        t = torch.as_tensor(x)
-        if t.dim() < len(trailing) or tuple(t.shape[t.dim() - len(trailing):]) != trailing:
-            want = "(..., " + ", ".join(map(str, trailing)) + ")"
-            raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
-        t = t.to(dtype)
+        t = check_trailing_shape(torch.as_tensor(x), trailing, name).to(dtype)
         if not bool(torch.isfinite(t).all()):
             raise ValueError(f"{name}: contains non-finite values")
         tensors[name] = t

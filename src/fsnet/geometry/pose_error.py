@@ -3,7 +3,7 @@
 Rotation errors in degrees, translation errors in centimetres (inputs in metres), ADD / ADD-S in the
 unit of the model points and translations. All take leading batch dimensions ``(...)``.
 
-NOCS rules (REFERENCE.md "Evaluation"): the rotation error is the geodesic angle, except for bottle,
+NOCS rules (``docs/evaluation.md``): the rotation error is the geodesic angle, except for bottle,
 bowl, can and a mug whose handle is hidden, where it is the angle between the two y axes.
 """
 
@@ -13,7 +13,8 @@ import math
 
 import torch
 
-from fsnet.geometry.rotation import _check_mask, _check_matrices, _check_vectors, _require_float
+from fsnet.geometry.boxes import make_rt, transform_points
+from fsnet.geometry.checks import check_mask, check_matrices, check_pose, check_vectors
 from fsnet.geometry.symmetry import symmetric_about_y_mask
 
 
@@ -30,7 +31,7 @@ def remove_scale(sR: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 3, 3) rotations.
     """
-    sR = _check_matrices(sR, "sR")
+    sR = check_matrices(sR, "sR")
     det = torch.linalg.det(sR)
     s = torch.where(det > 0, det, torch.full_like(det, math.nan)).pow(1.0 / 3.0)
     return sR / s[..., None, None]
@@ -49,8 +50,8 @@ def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor,
     Returns:
         (...) degrees in [0, 180]; NaN where an input is degenerate (det <= 0).
     """
-    R_pred = remove_scale(_check_matrices(R_pred, "R_pred"))
-    R_gt = remove_scale(_check_matrices(R_gt, "R_gt"))
+    R_pred = remove_scale(check_matrices(R_pred, "R_pred"))
+    R_gt = remove_scale(check_matrices(R_gt, "R_gt"))
     try:
         R_pred, R_gt = torch.broadcast_tensors(R_pred, R_gt)
     except RuntimeError:
@@ -60,7 +61,7 @@ def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor,
     trace = (R_pred * R_gt).sum(dim=(-2, -1))  # trace(R_pred^T R_gt)
     cos_full = (trace - 1.0) * 0.5
     if symmetric is not None:
-        mask = _check_mask(symmetric, "symmetric", R_pred.shape[:-2], R_pred.device)
+        mask = check_mask(symmetric, "symmetric", R_pred.shape[:-2], R_pred.device)
         y_pred, y_gt = R_pred[..., :, 1], R_gt[..., :, 1]
         cos_y = (y_pred * y_gt).sum(-1) / (
             torch.linalg.vector_norm(y_pred, dim=-1) * torch.linalg.vector_norm(y_gt, dim=-1))
@@ -78,26 +79,14 @@ def translation_error_cm(t_pred: torch.Tensor, t_gt: torch.Tensor) -> torch.Tens
     Returns:
         (...) centimetres.
     """
-    t_pred = _check_vectors(t_pred, "t_pred")
-    t_gt = _check_vectors(t_gt, "t_gt")
+    t_pred = check_vectors(t_pred, "t_pred")
+    t_gt = check_vectors(t_gt, "t_gt")
     try:
         diff = t_pred - t_gt
     except RuntimeError:
         raise ValueError(
             f"t_pred {tuple(t_pred.shape)} and t_gt {tuple(t_gt.shape)} do not broadcast") from None
     return 100.0 * torch.linalg.vector_norm(diff, dim=-1)
-
-
-def _check_rt(RT: object, name: str) -> torch.Tensor:
-    RT = _require_float(RT, name)
-    if RT.ndim < 2 or tuple(RT.shape[-2:]) != (4, 4):
-        raise ValueError(f"{name}: expected shape (..., 4, 4), got {tuple(RT.shape)}")
-    last = RT[..., 3, :]
-    expected = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=RT.dtype, device=RT.device)
-    if not torch.allclose(last, expected.expand_as(last)):
-        # A transposed pose would put the translation here.
-        raise ValueError(f"{name}: last row must be [0, 0, 0, 1] (is the pose transposed?)")
-    return RT
 
 
 def nocs_pose_errors(RT_pred: torch.Tensor, RT_gt: torch.Tensor, class_ids: object,
@@ -114,8 +103,8 @@ def nocs_pose_errors(RT_pred: torch.Tensor, RT_gt: torch.Tensor, class_ids: obje
         deg: (...) rotation error in degrees (y-axis angle for bottle, bowl, can and hidden-handle mugs).
         cm: (...) translation error in centimetres.
     """
-    RT_pred = _check_rt(RT_pred, "RT_pred")
-    RT_gt = _check_rt(RT_gt, "RT_gt")
+    RT_pred = check_pose(RT_pred, "RT_pred")
+    RT_gt = check_pose(RT_gt, "RT_gt")
     symmetric = symmetric_about_y_mask(class_ids, handle_visibility, device=RT_pred.device)
     deg = rotation_error_deg(RT_pred[..., :3, :3], RT_gt[..., :3, :3], symmetric=symmetric)
     cm = translation_error_cm(RT_pred[..., :3, 3], RT_gt[..., :3, 3])
@@ -123,20 +112,15 @@ def nocs_pose_errors(RT_pred: torch.Tensor, RT_gt: torch.Tensor, class_ids: obje
 
 
 # ------------------------------------------------------------------------------------------ ADD, ADD-S
-def _transform(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(..., M, 3) points mapped by R x + t."""
-    return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
-
-
 def _check_add_inputs(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor,
                       R_gt: torch.Tensor, t_gt: torch.Tensor) -> None:
-    model_points = _check_vectors(model_points, "model_points")
+    model_points = check_vectors(model_points, "model_points")
     if model_points.ndim < 2 or model_points.shape[-2] < 1:
         raise ValueError(f"model_points: expected shape (M, 3) with M >= 1, got {tuple(model_points.shape)}")
     for R, name in ((R_pred, "R_pred"), (R_gt, "R_gt")):
-        _check_matrices(R, name)
+        check_matrices(R, name)
     for t, name in ((t_pred, "t_pred"), (t_gt, "t_gt")):
-        _check_vectors(t, name)
+        check_vectors(t, name)
 
 
 def add(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor, R_gt: torch.Tensor,
@@ -152,7 +136,8 @@ def add(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor, 
         (...) mean distance, in the unit of the model points.
     """
     _check_add_inputs(model_points, R_pred, t_pred, R_gt, t_gt)
-    diff = _transform(model_points, R_pred, t_pred) - _transform(model_points, R_gt, t_gt)
+    diff = (transform_points(model_points, make_rt(R_pred, t_pred))
+            - transform_points(model_points, make_rt(R_gt, t_gt)))
     return torch.linalg.vector_norm(diff, dim=-1).mean(-1)
 
 
@@ -177,8 +162,8 @@ def add_s(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor
     _check_add_inputs(model_points, R_pred, t_pred, R_gt, t_gt)
     if max_chunk_elements < 1:
         raise ValueError(f"max_chunk_elements: expected >= 1, got {max_chunk_elements}")
-    p_pred = _transform(model_points, R_pred, t_pred)
-    p_gt = _transform(model_points, R_gt, t_gt)
+    p_pred = transform_points(model_points, make_rt(R_pred, t_pred))
+    p_gt = transform_points(model_points, make_rt(R_gt, t_gt))
     p_pred, p_gt = torch.broadcast_tensors(p_pred, p_gt)
     batch, M = p_gt.shape[:-2], p_gt.shape[-2]
     chunk = max(1, max_chunk_elements // max(1, M * math.prod(batch)))

@@ -1,6 +1,6 @@
 """Rotations from FS-Net's two decoupled vectors, and the basic SO(3) helpers around them.
 
-Conventions (see REFERENCE.md): the "green" vector is the object's y axis in the camera frame,
+Conventions (``docs/conventions.md``): the "green" vector is the object's y axis in the camera frame,
 ``R[..., :, 1]``; the "red" vector is its x axis, ``R[..., :, 0]``. Every function takes any leading
 batch dimensions ``(...)`` and works in float32 and float64 alike.
 
@@ -25,56 +25,17 @@ from collections.abc import Sequence
 
 import torch
 
+from fsnet.geometry.checks import check_mask, check_matrices, check_vectors, require_float
+
 _METHODS = ("svd", "orthogonal")
 
 
-# ----------------------------------------------------------------------------------------------- checks
-def _require_tensor(x: object, name: str) -> torch.Tensor:
-    if not isinstance(x, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
-    return x
+def normalize_vectors(v: torch.Tensor) -> torch.Tensor:
+    """Unit vectors along the last dim; a zero vector is left at zero (no NaN).
 
-
-def _require_float(x: object, name: str) -> torch.Tensor:
-    x = _require_tensor(x, name)
-    if not x.is_floating_point():
-        raise ValueError(f"{name}: expected a floating-point tensor (float32/float64), got {x.dtype}")
-    return x
-
-
-def _check_vectors(x: object, name: str) -> torch.Tensor:
-    """A floating tensor of shape (..., 3)."""
-    x = _require_float(x, name)
-    if x.ndim < 1 or x.shape[-1] != 3:
-        raise ValueError(f"{name}: expected shape (..., 3), got {tuple(x.shape)}")
-    return x
-
-
-def _check_matrices(x: object, name: str) -> torch.Tensor:
-    """A floating tensor of shape (..., 3, 3)."""
-    x = _require_float(x, name)
-    if x.ndim < 2 or tuple(x.shape[-2:]) != (3, 3):
-        raise ValueError(f"{name}: expected shape (..., 3, 3), got {tuple(x.shape)}")
-    return x
-
-
-def _check_mask(mask: object, name: str, batch_shape: torch.Size, device: torch.device) -> torch.Tensor:
-    """A bool tensor (or python bool) broadcastable to ``batch_shape``; returned broadcast."""
-    if isinstance(mask, bool):
-        mask = torch.tensor(mask, device=device)
-    mask = _require_tensor(mask, name)
-    if mask.dtype != torch.bool:
-        raise ValueError(f"{name}: expected a bool tensor, got {mask.dtype}")
-    try:
-        return torch.broadcast_to(mask.to(device), batch_shape)
-    except RuntimeError:
-        raise ValueError(
-            f"{name}: shape {tuple(mask.shape)} does not broadcast to the batch shape {tuple(batch_shape)}"
-        ) from None
-
-
-def _normalize(v: torch.Tensor, name: str = "vector") -> torch.Tensor:
-    """Unit vectors along the last dim; a zero vector is left at zero (no NaN)."""
+    >>> normalize_vectors(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]], dtype=torch.float64)).tolist()
+    [[0.6, 0.0, 0.8], [0.0, 0.0, 0.0]]
+    """
     norm = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
     return v / norm.clamp_min(torch.finfo(v.dtype).tiny)
 
@@ -85,7 +46,7 @@ def _any_perpendicular(v: torch.Tensor) -> torch.Tensor:
     idx = v.abs().argmin(dim=-1, keepdim=True)
     e = torch.zeros_like(v).scatter_(-1, idx, 1.0)
     p = e - (e * v).sum(-1, keepdim=True) * v
-    return _normalize(p)
+    return normalize_vectors(p)
 
 
 # ------------------------------------------------------------------------------------ basic rotations
@@ -99,7 +60,7 @@ def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor | float) -> tor
     Returns:
         (..., 3, 3) rotations, over the broadcast batch shape of ``axis`` and ``angle``.
     """
-    axis = _check_vectors(axis, "axis")
+    axis = check_vectors(axis, "axis")
     norm = torch.linalg.vector_norm(axis, dim=-1)
     if bool((norm == 0).any()):
         raise ValueError("axis: got a zero vector; a rotation axis needs a direction")
@@ -195,8 +156,8 @@ def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     Returns:
         (...) radians in [0, pi].
     """
-    R1 = _check_matrices(R1, "R1")
-    R2 = _check_matrices(R2, "R2")
+    R1 = check_matrices(R1, "R1")
+    R2 = check_matrices(R2, "R2")
     # trace(R1^T R2) = sum of the element-wise product; cheaper than a matmul.
     trace = (R1 * R2).sum(dim=(-2, -1))
     return torch.acos(((trace - 1.0) * 0.5).clamp(-1.0, 1.0))
@@ -212,7 +173,7 @@ def rotation_to_vectors(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         green (..., 3): the object's y axis in the camera frame, ``R[..., :, 1]``;
         red (..., 3): the object's x axis, ``R[..., :, 0]``.
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     return R[..., :, 1], R[..., :, 0]
 
 
@@ -232,10 +193,10 @@ def _rotation_from_green_only(green: torch.Tensor) -> torch.Tensor:
     x_min = torch.stack([1.0 - gx * gx / denom, -gx, -gx * gz / denom], dim=-1)
     e_x = torch.zeros_like(green)
     e_x[..., 0] = 1.0
-    x_gs = _normalize(e_x - gx.unsqueeze(-1) * green)
+    x_gs = normalize_vectors(e_x - gx.unsqueeze(-1) * green)
     x = torch.where(safe.unsqueeze(-1), x_min, x_gs)
     # Re-orthogonalise: near the switch (1 + gy) carries few digits and x would drift off g's plane.
-    x = _normalize(x - (x * green).sum(-1, keepdim=True) * green)
+    x = normalize_vectors(x - (x * green).sum(-1, keepdim=True) * green)
     z = torch.linalg.cross(x, green, dim=-1)
     return torch.stack([x, green, z], dim=-1)
 
@@ -243,9 +204,9 @@ def _rotation_from_green_only(green: torch.Tensor) -> torch.Tensor:
 def _prepare_pair(green: torch.Tensor, red: torch.Tensor | None,
                   symmetric: torch.Tensor | bool | None) -> tuple[torch.Tensor, torch.Tensor | None,
                                                                   torch.Tensor | None]:
-    green = _check_vectors(green, "green")
+    green = check_vectors(green, "green")
     if red is not None:
-        red = _check_vectors(red, "red")
+        red = check_vectors(red, "red")
         if red.dtype != green.dtype:
             raise ValueError(f"green and red must share a dtype, got {green.dtype} and {red.dtype}")
         try:
@@ -256,7 +217,7 @@ def _prepare_pair(green: torch.Tensor, red: torch.Tensor | None,
             ) from None
     mask = None
     if symmetric is not None:
-        mask = _check_mask(symmetric, "symmetric", green.shape[:-1], green.device)
+        mask = check_mask(symmetric, "symmetric", green.shape[:-1], green.device)
     return green, red, mask
 
 
@@ -285,10 +246,10 @@ def rotation_from_vectors_svd(green: torch.Tensor, red: torch.Tensor | None = No
         (..., 3, 3) proper rotations.
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
-    g = _normalize(green)
+    g = normalize_vectors(green)
     if red is None:
         return _rotation_from_green_only(g)
-    r = _normalize(red)
+    r = normalize_vectors(red)
     M = torch.stack([r, g, torch.zeros_like(g)], dim=-1)  # columns: targets of e_x, e_y, e_z
     U, _, Vh = torch.linalg.svd(M)
     d = torch.linalg.det(U @ Vh)
@@ -322,18 +283,18 @@ def rotation_from_vectors_orthogonal(green: torch.Tensor, red: torch.Tensor | No
         (..., 3, 3) proper rotations.
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
-    g = _normalize(green)
+    g = normalize_vectors(green)
     if (green_confidence is None) != (red_confidence is None):
         raise ValueError("give both green_confidence and red_confidence, or neither")
     if red is None:
         return _rotation_from_green_only(g)
-    r = _normalize(red)
+    r = normalize_vectors(red)
     batch = g.shape[:-1]
     if green_confidence is None:
         w_g = torch.full(batch, 0.5, dtype=g.dtype, device=g.device)
     else:
-        c_g = _require_float(green_confidence, "green_confidence")
-        c_r = _require_float(red_confidence, "red_confidence")
+        c_g = require_float(green_confidence, "green_confidence")
+        c_r = require_float(red_confidence, "red_confidence")
         try:
             c_g, c_r = (torch.broadcast_to(c.to(g.dtype), batch) for c in (c_g, c_r))
         except RuntimeError:

@@ -21,11 +21,8 @@ import numpy as np
 import torch
 
 from fsnet.constants import CATEGORIES, CATEGORY_ID, HANDLE_CATEGORY, SYMMETRIC_ABOUT_Y, category_id
-from fsnet.geometry.rotation import (
-    _check_matrices,
-    _normalize,
-    axis_angle_to_matrix,
-)
+from fsnet.geometry.checks import check_matrices
+from fsnet.geometry.rotation import axis_angle_to_matrix, normalize_vectors
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 # Fixed orthogonal canonical axis v2 paired with each named symmetry axis v1.
@@ -72,7 +69,7 @@ def _ortho_axis_vector(axis: AxisLike, dtype: torch.dtype, device: torch.device)
     a = axis_vector(axis, dtype, device)
     e = torch.zeros_like(a)
     e[int(a.abs().argmin())] = 1.0
-    return _normalize(e - (e @ a) * a)
+    return normalize_vectors(e - (e @ a) * a)
 
 
 # ------------------------------------------------------------------------------------------------ groups
@@ -121,7 +118,7 @@ def two_axis_group(axis_a: AxisLike, axis_b: AxisLike, dtype: torch.dtype | None
 
 
 def _check_group(group: object, like: torch.Tensor) -> torch.Tensor:
-    group = _check_matrices(group, "group")
+    group = check_matrices(group, "group")
     if group.ndim != 3 or group.shape[0] < 1:
         raise ValueError(f"group: expected shape (G, 3, 3) with G >= 1, got {tuple(group.shape)}")
     return group.to(dtype=like.dtype, device=like.device)
@@ -139,7 +136,7 @@ def canonicalize_rotation(R: torch.Tensor, group: torch.Tensor) -> tuple[torch.T
         R_star: (..., 3, 3) = R @ group[index].
         index: (...) int64 index of the chosen group element (the first one on ties).
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     G = _check_group(group, R)
     # trace(R g) = sum_ij R_ij g_ji; the largest trace is the smallest geodesic angle to I.
     traces = torch.einsum("...ij,gji->...g", R, G)
@@ -161,7 +158,7 @@ def canonicalize_circular(R: torch.Tensor, axis: AxisLike = "y") -> torch.Tensor
     Returns:
         (..., 3, 3) canonical rotations.
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     a = axis_vector(axis, R.dtype, R.device)
     ax, ay, az = a.unbind()
     zero = torch.zeros_like(ax)
@@ -192,7 +189,7 @@ def symmetry_vector_targets(R: torch.Tensor, group: torch.Tensor | None = None, 
         red vector of the canonical rotation and carries no information the network can learn; FS-Net
         gives it zero loss weight.
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     if group is not None and circular:
         raise ValueError("symmetry_vector_targets: give either a finite group or circular=True, not both")
     if circular:
@@ -283,7 +280,7 @@ def canonical_rotation_for_category(R: torch.Tensor, categories: object,
     Returns:
         (..., 3, 3) rotations.
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     mask = symmetric_about_y_mask(categories, handle_visible, device=R.device)
     try:
         mask = torch.broadcast_to(mask, R.shape[:-2])

@@ -1,6 +1,6 @@
 """NOCS-convention mAP of 3D IoU and of n-degree m-cm pose thresholds, as a torchmetrics ``Metric``.
 
-Matching, gating and AP follow REFERENCE.md ("Evaluation") and reproduce the published NOCS evaluation
+Matching, gating and AP follow ``docs/evaluation.md`` and reproduce the published NOCS evaluation
 (transcribed loop for loop in :mod:`fsnet.metrics.nocs_reference`); this implementation is vectorised:
 predictions are processed rank by rank for all (image, class) groups and all thresholds at once.
 """

@@ -37,7 +37,7 @@ import torch
 
 from fsnet.constants import CATEGORY_ID, DEPTH_UNIT_M
 from fsnet.data.components.points import point_targets, vector_targets
-from fsnet.geometry.rotation import _check_matrices, _check_vectors
+from fsnet.geometry.checks import check_matrices, check_vectors
 
 
 @dataclass(frozen=True)
@@ -157,8 +157,8 @@ def box_cage_deform(points: torch.Tensor, R: torch.Tensor, T: torch.Tensor, size
         points: (B, N, 3) deformed points, camera frame.
         size: (B, 3) the deformed cage's extents (see :func:`deformed_size`).
     """
-    points = _check_vectors(points, "points")
-    R = _check_matrices(R, "R")
+    points = check_vectors(points, "points")
+    R = check_matrices(R, "R")
     if points.ndim != 3:
         raise ValueError(f"points: expected shape (B, N, 3), got {tuple(points.shape)}")
     B = points.shape[0]
