@@ -61,5 +61,20 @@ def category_name(class_id: int) -> str:
 
 
 def is_symmetric(name: str, handle_visible: bool = True) -> bool:
-    """Whether a category instance is circularly symmetric about y (NOCS rules)."""
+    """Whether an instance is circularly symmetric about its y axis, by the NOCS rule (the only place the
+    rule is written): bottle, bowl and can always; a mug only when its handle is not visible.
+
+    >>> is_symmetric("can"), is_symmetric("mug"), is_symmetric("mug", handle_visible=False)
+    (True, False, True)
+    """
     return name in SYMMETRIC_ABOUT_Y or (name == HANDLE_CATEGORY and not handle_visible)
+
+
+def symmetric_by_category(handle_visible: bool = True) -> tuple[bool, ...]:
+    """:func:`is_symmetric` of every category, in ``CATEGORIES`` order (index = class id - 1): the lookup
+    table that vectorised code indexes with a tensor of category indices.
+
+    >>> symmetric_by_category(), symmetric_by_category(handle_visible=False)
+    ((True, True, False, True, False, False), (True, True, False, True, False, True))
+    """
+    return tuple(is_symmetric(name, handle_visible) for name in CATEGORIES)

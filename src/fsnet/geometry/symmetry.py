@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from fsnet.constants import CATEGORIES, CATEGORY_ID, HANDLE_CATEGORY, SYMMETRIC_ABOUT_Y, category_id
+from fsnet.constants import CATEGORIES, category_id, symmetric_by_category
 from fsnet.geometry.checks import check_matrices
 from fsnet.geometry.rotation import axis_angle_to_matrix, normalize_vectors
 
@@ -247,16 +247,16 @@ def symmetric_about_y_mask(categories: object, handle_visible: object = None,
     if device is None and isinstance(categories, torch.Tensor):
         device = categories.device
     ids = _class_ids_tensor(categories, torch.device(device) if device is not None else None)
-    table = torch.tensor([False] + [name in SYMMETRIC_ABOUT_Y for name in CATEGORIES], device=ids.device)
-    mask = table[ids]
+    mask = torch.tensor(symmetric_by_category(handle_visible=True), device=ids.device)[ids - 1]
     if handle_visible is not None:
         hv = handle_visible if isinstance(handle_visible, torch.Tensor) else torch.as_tensor(
             np.asarray(handle_visible))
         if hv.is_floating_point() or hv.is_complex():
             raise ValueError(f"handle_visible: expected bool or integer values, got {hv.dtype}")
         hv = hv.to(ids.device) != 0
+        hidden = torch.tensor(symmetric_by_category(handle_visible=False), device=ids.device)[ids - 1]
         try:
-            mask = mask | ((ids == CATEGORY_ID[HANDLE_CATEGORY]) & ~hv)
+            mask = torch.where(hv, mask, hidden)
         except RuntimeError:
             raise ValueError(
                 f"handle_visible shape {tuple(hv.shape)} does not broadcast with categories"

@@ -1,14 +1,14 @@
 """Straightforward per-pair transcription of the NOCS evaluation, for verification and benchmarking.
 
-This module re-states, loop for loop, the rules that published NOCS-family numbers come from (REFERENCE.md,
-"Evaluation"): per image and class, predictions sorted by score, greedy 3D-IoU matching at every IoU
-threshold, pose matching among the pairs matched at IoU > 0.1 (closest by degree + cm first), and VOC
+This module re-states, loop for loop, the rules that published NOCS-family numbers come from
+(``docs/evaluation.md``): per image and class, predictions sorted by score, greedy 3D-IoU matching at every
+IoU threshold, pose matching among the pairs matched at IoU > 0.1 (closest by degree + cm first), and VOC
 all-point AP over the pooled predictions. It is deliberately slow and plain; :class:`fsnet.metrics.NocsPoseMAP`
 is the vectorised implementation that the tests compare against it.
 
-Two deliberate differences from the original script, both documented in the README: the cosine is clamped
-before ``arccos`` (the original returns NaN for identical rotations, which then still matches every threshold
-because NaN comparisons are false), and nothing is printed.
+Two deliberate differences from the original script, both documented in ``docs/evaluation.md``: the cosine is
+clamped before ``arccos`` (the original returns NaN for identical rotations, which then still matches every
+threshold because NaN comparisons are false), and nothing is printed.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fsnet.constants import CATEGORIES, SYMMETRIC_ABOUT_Y, category_name
+from fsnet.constants import CATEGORIES, category_name, is_symmetric
 
 IOU_THRESHOLDS: tuple[float, ...] = tuple(i / 100 for i in range(101))
 DEGREE_THRESHOLDS: tuple[float, ...] = tuple(range(61))
@@ -113,8 +113,7 @@ def ap_from_matches(pred_matched: np.ndarray, scores: np.ndarray, num_gt: int) -
 
 
 def _is_symmetric(class_id: int, handle_visible: int) -> bool:
-    name = category_name(class_id)
-    return name in SYMMETRIC_ABOUT_Y or (name == "mug" and handle_visible == 0)
+    return is_symmetric(category_name(class_id), handle_visible=bool(handle_visible))
 
 
 def evaluate_reference(images: Sequence[dict], iou_mode: str = "nocs_legacy") -> dict[str, np.ndarray]:

@@ -7,15 +7,14 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
-from fsnet.constants import CATEGORIES, SYMMETRIC_ABOUT_Y
+from fsnet.constants import symmetric_by_category
 from fsnet.geometry.rotation import rotation_from_vectors
 
 
 def symmetric_categories(category: Tensor) -> Tensor:
     """(B,) bool: category index 0..5 is circularly symmetric about y (mugs count as asymmetric: the
     handle's visibility is unknown at test time)."""
-    table = torch.tensor([name in SYMMETRIC_ABOUT_Y for name in CATEGORIES], device=category.device)
-    return table[category]
+    return torch.tensor(symmetric_by_category(handle_visible=True), device=category.device)[category]
 
 
 def predict_pose(outputs: Mapping[str, Tensor], category: Tensor, mean_size: Tensor,
