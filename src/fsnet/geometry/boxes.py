@@ -42,6 +42,10 @@ def corner_signs(dtype: torch.dtype = torch.float32, device=None) -> torch.Tenso
 
     Returns:
         (8, 3) tensor of +-1; corner k of a box of size ``s`` is ``corner_signs()[k] * s / 2``.
+
+    Example:
+        >>> corner_signs()[[0, 1, 7]].tolist()
+        [[1.0, 1.0, 1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, -1.0]]
     """
     return torch.tensor(_CORNER_SIGNS, dtype=dtype, device=device)
 
@@ -57,6 +61,10 @@ def box_corners(size) -> torch.Tensor:
 
     Returns:
         (..., 8, 3) corners, same unit and dtype as ``size``.
+
+    Example:
+        >>> box_corners(torch.tensor([0.2, 0.4, 0.6], dtype=torch.float64))[[0, 7]].tolist()
+        [[0.1, 0.2, 0.3], [-0.1, -0.2, -0.3]]
     """
     size = as_float_tensor(size)
     check_trailing_shape(size, (3,), "size")
@@ -69,6 +77,10 @@ def box_edges() -> torch.Tensor:
 
     Returns:
         (12, 2) int64 tensor.
+
+    Example:
+        >>> box_edges()[:4].tolist()  # the four edges along z
+        [[0, 1], [2, 3], [4, 5], [6, 7]]
     """
     return torch.tensor(_EDGES, dtype=torch.int64)
 
@@ -82,6 +94,11 @@ def transform_points(points, RT) -> torch.Tensor:
 
     Returns:
         (..., N, 3) transformed points ``(RT @ [p; 1])[:3] / (RT @ [p; 1])[3]``.
+
+    Example:
+        >>> RT = make_rt(torch.eye(3), torch.tensor([0.0, 0.0, 1.0]), scale=torch.tensor(2.0))
+        >>> transform_points(torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.25, 0.0]]), RT).tolist()
+        [[1.0, 0.0, 1.0], [0.0, 0.5, 1.0]]
     """
     points = as_float_tensor(points)
     RT = as_float_tensor(RT)
@@ -106,6 +123,12 @@ def make_rt(R, t, scale=None) -> torch.Tensor:
 
     Returns:
         (..., 4, 4) transforms; leading dims are the broadcast of those of the inputs.
+
+    Example:
+        >>> make_rt(torch.eye(3), torch.tensor([1.0, 2.0, 3.0]), scale=torch.tensor(0.5)).tolist()
+        [[0.5, 0.0, 0.0, 1.0], [0.0, 0.5, 0.0, 2.0], [0.0, 0.0, 0.5, 3.0], [0.0, 0.0, 0.0, 1.0]]
+        >>> make_rt(torch.eye(3), torch.zeros(5, 3)).shape  # leading dims broadcast
+        torch.Size([5, 4, 4])
     """
     R = as_float_tensor(R)
     t = as_float_tensor(t)
@@ -137,6 +160,11 @@ def box_corners_in_camera(RT, size) -> torch.Tensor:
 
     Returns:
         (..., 8, 3) corners in the camera frame, NOCS order.
+
+    Example:
+        >>> RT = make_rt(torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        >>> box_corners_in_camera(RT, torch.tensor([0.2, 0.2, 0.2], dtype=torch.float64))[0].tolist()
+        [0.1, 0.1, 1.1]
     """
     return transform_points(box_corners(size), RT)
 
@@ -151,6 +179,13 @@ def project_box(RT, size, K) -> torch.Tensor:
 
     Returns:
         (..., 8, 2) pixel coordinates (u, v) of the corners, NOCS order; draw with ``box_edges()``.
+
+    Example:
+        >>> K = torch.tensor([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        >>> RT = make_rt(torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        >>> uv = project_box(RT, torch.tensor([0.2, 0.2, 0.2], dtype=torch.float64), K)
+        >>> uv.shape, uv[1].round(decimals=6).tolist()  # corner (+x, +y, -z) at depth 0.9
+        (torch.Size([8, 2]), [61.111111, 51.111111])
     """
     return project_points(box_corners_in_camera(RT, size), K)
 
@@ -184,6 +219,12 @@ def box_2d_from_mask(mask) -> tuple[int, int, int, int]:
 
     Raises:
         ValueError: if the mask is not 2D or has no True pixel.
+
+    Example:
+        >>> mask = torch.zeros(4, 6, dtype=torch.bool)
+        >>> mask[1:3, 2:5] = True
+        >>> box_2d_from_mask(mask)
+        (1, 2, 3, 5)
     """
     m = _as_2d_mask(mask, "mask")
     if m.dtype != torch.bool:
@@ -206,6 +247,12 @@ def boxes_from_instance_mask(mask, ids) -> torch.Tensor:
     Returns:
         (K, 4) int64 boxes ``(y1, x1, y2, x2)``, ``y2``/``x2`` exclusive. An id with no pixel gets the
         sentinel row ``(0, 0, 0, 0)`` (zero area), as the NOCS ``extract_bboxes`` does.
+
+    Example:
+        >>> mask = torch.full((4, 6), 255, dtype=torch.uint8)
+        >>> mask[1:3, 2:5] = 3
+        >>> boxes_from_instance_mask(mask, [3, 7]).tolist()  # id 7 has no pixel
+        [[1, 2, 3, 5], [0, 0, 0, 0]]
     """
     m = _as_2d_mask(mask, "mask")
     if m.is_floating_point() or m.dtype == torch.bool:

@@ -21,6 +21,10 @@ def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (..., 4) ``(cx, cy, w, h)``, same units and dtype.
+
+    Example:
+        >>> xyxy_to_cxcywh(torch.tensor([0.0, 0.0, 10.0, 4.0])).tolist()
+        [5.0, 2.0, 10.0, 4.0]
     """
     check_boxes_2d(boxes, "boxes")
     x1, y1, x2, y2 = boxes.unbind(-1)
@@ -49,6 +53,10 @@ def box_area(boxes: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (...) areas (squared units of the boxes).
+
+    Example:
+        >>> box_area(torch.tensor([[0.0, 0.0, 10.0, 4.0], [5.0, 5.0, 2.0, 8.0]])).tolist()  # inverted: 0
+        [40.0, 0.0]
     """
     check_boxes_2d(boxes, "boxes")
     return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
@@ -71,6 +79,12 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (N, M) IoU in [0, 1]; 0 where the union is 0 (two empty boxes).
+
+    Example:
+        >>> a = torch.tensor([[0.0, 0.0, 10.0, 10.0]])
+        >>> b = torch.tensor([[0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 15.0, 10.0], [20.0, 20.0, 30.0, 30.0]])
+        >>> box_iou(a, b).tolist()
+        [[1.0, 0.3333333432674408, 0.0]]
     """
     check_boxes_2d(a, "a", flat=True)
     check_boxes_2d(b, "b", flat=True)
@@ -147,6 +161,11 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torc
 
     Returns:
         (K,) int64 indices into ``boxes`` of the kept boxes, by decreasing score.
+
+    Example:
+        >>> boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0], [1.0, 0.0, 11.0, 10.0], [20.0, 0.0, 30.0, 10.0]])
+        >>> nms(boxes, torch.tensor([0.9, 0.8, 0.7]), iou_threshold=0.5).tolist()
+        [0, 2]
     """
     _check_nms_inputs(boxes, scores)
     if boxes.shape[0] == 0:
@@ -172,6 +191,11 @@ def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor
 
     Returns:
         (K,) int64 indices into ``boxes`` of the kept boxes (all classes), by decreasing score.
+
+    Example:
+        >>> boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0], [1.0, 0.0, 11.0, 10.0]])
+        >>> batched_nms(boxes, torch.tensor([0.9, 0.8]), torch.tensor([0, 1]), iou_threshold=0.5).tolist()
+        [0, 1]
     """
     _check_nms_inputs(boxes, scores)
     if not isinstance(classes, torch.Tensor) or classes.shape != (boxes.shape[0],):

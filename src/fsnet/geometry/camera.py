@@ -32,6 +32,10 @@ def intrinsics_matrix(fx: float | torch.Tensor, fy: float | torch.Tensor, cx: fl
 
     Returns:
         (3, 3), or (..., 3, 3) for tensor arguments.
+
+    Example:
+        >>> intrinsics_matrix(500.0, 500.0, 320.0, 240.0).tolist()
+        [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
     """
     dtype = dtype or torch.get_default_dtype()
     vals = [torch.as_tensor(v, dtype=dtype, device=device) for v in (fx, fy, cx, cy)]
@@ -54,6 +58,10 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
 
     Returns:
         (3, 3) intrinsics.
+
+    Example:
+        >>> intrinsics_from_dict({"fx": 500.0, "fy": 400.0, "cx": 320.0, "cy": 240.0})[1].tolist()
+        [0.0, 400.0, 240.0]
     """
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in params]
     if missing:
@@ -65,6 +73,10 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
 def nocs_real_intrinsics(dtype: torch.dtype | None = None,
                          device: torch.device | str | None = None) -> torch.Tensor:
     """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``.
+
+    Example:
+        >>> nocs_real_intrinsics(torch.float64).diagonal().tolist()
+        [591.0125, 590.16775, 1.0]
     """
     return intrinsics_from_dict(NOCS_REAL_INTRINSICS, dtype=dtype, device=device)
 
@@ -88,6 +100,15 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
     Returns:
         points: (N, 3) metres, camera frame (x right, y down, z forward), in row-major pixel order.
         pixels: (N, 2) int64 (row, col) of each point.
+
+    Example:
+        >>> K = intrinsics_matrix(100.0, 100.0, 1.0, 0.5, dtype=torch.float64)
+        >>> depth = np.array([[1000, 0], [2000, 1000]], dtype=np.uint16)  # millimetres, 0 = no measurement
+        >>> points, pixels = depth_to_points(depth, K)
+        >>> pixels.tolist()
+        [[0, 0], [1, 0], [1, 1]]
+        >>> points.round(decimals=6).tolist()
+        [[-0.01, -0.005, 1.0], [-0.02, 0.01, 2.0], [0.0, 0.005, 1.0]]
     """
     if isinstance(depth, np.ndarray):
         # torch has no comparison kernels for uint16; go through float64 (exact for 16-bit ints).
@@ -140,6 +161,14 @@ def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (..., N, 2) pixel coordinates (u, v) = (column, row), in points' dtype.
+
+    Example:
+        Projection inverts ``depth_to_points``: the point of pixel (row, col) lands at (u, v) = (col, row).
+
+        >>> K = intrinsics_matrix(100.0, 100.0, 1.0, 0.5, dtype=torch.float64)
+        >>> points = torch.tensor([[-0.01, -0.005, 1.0], [-0.02, 0.01, 2.0]], dtype=torch.float64)
+        >>> project_points(points, K).round(decimals=6).tolist()
+        [[0.0, 0.0], [0.0, 1.0]]
     """
     points = check_vectors(points, "points")
     if points.ndim < 2:

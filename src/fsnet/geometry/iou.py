@@ -59,6 +59,10 @@ def y_rotations(steps: int = SYMMETRY_STEPS, dtype: torch.dtype = torch.float64,
 
     Returns:
         (steps, 4, 4) tensor.
+
+    Example:
+        >>> y_rotations(4)[1].round(decimals=6).tolist()  # a quarter turn
+        [[0.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
     """
     theta = torch.tensor([2 * math.pi * i / float(steps) for i in range(steps)], dtype=torch.float64)
     c, s = torch.cos(theta), torch.sin(theta)
@@ -404,6 +408,33 @@ def iou_3d(RT_1, size_1, RT_2, size_2, mode: str = "exact", symmetric=None, *,
     Raises:
         ValueError: unknown mode, wrong shapes, negative or non-finite sizes; in exact mode also a
             transform that is not a similarity (bottom row not (0, 0, 0, w), non-orthogonal columns).
+
+    Example:
+        Two equal boxes, one moved by half its x extent, overlap by a third (the legacy IoU is already off):
+
+        >>> from fsnet.geometry import make_rt, rotation_about_y
+        >>> size = torch.tensor([0.2, 0.1, 0.4], dtype=torch.float64)
+        >>> RT = torch.eye(4, dtype=torch.float64)
+        >>> moved = RT.clone()
+        >>> moved[0, 3] = 0.1
+        >>> [round(float(iou_3d(RT, size, moved, size, mode=m)), 6) for m in MODES]
+        [0.333333, 0.333333, 0.315421]
+
+        The legacy defect: a half turn about y leaves a box where it was, yet ``nocs_legacy`` scores it far
+        below 1 (here a laptop-sized box 1 m in front of the camera):
+
+        >>> laptop = torch.tensor([0.346, 0.200, 0.335], dtype=torch.float64)
+        >>> t = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+        >>> a = make_rt(torch.eye(3, dtype=torch.float64), t)
+        >>> b = make_rt(rotation_about_y(torch.tensor(math.pi, dtype=torch.float64)), t)
+        >>> [round(float(iou_3d(a, laptop, b, laptop, mode=m)), 2) for m in MODES]
+        [1.0, 1.0, 0.07]
+
+        With ``symmetric`` a box turned about its y axis matches again (the 20-step sweep):
+
+        >>> c = make_rt(rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)), t)
+        >>> round(float(iou_3d(c, size, a, size)), 6), round(float(iou_3d(c, size, a, size, symmetric=True)), 6)
+        (0.333333, 1.0)
     """
     if mode not in MODES:
         raise ValueError(f"unknown IoU mode {mode!r}; expected one of {MODES}")

@@ -30,6 +30,12 @@ def remove_scale(sR: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (..., 3, 3) rotations.
+
+    Example:
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> R = rotation_about_y(torch.tensor(0.3, dtype=torch.float64))
+        >>> torch.allclose(remove_scale(2.5 * R), R)
+        True
     """
     sR = check_matrices(sR, "sR")
     det = torch.linalg.det(sR)
@@ -49,6 +55,15 @@ def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor,
 
     Returns:
         (...) degrees in [0, 180]; NaN where an input is degenerate (det <= 0).
+
+    Example:
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> R = rotation_about_y(torch.tensor(math.radians(30.0), dtype=torch.float64))
+        >>> I = torch.eye(3, dtype=torch.float64)
+        >>> rotation_error_deg(R, I).round(decimals=6).tolist()
+        30.0
+        >>> rotation_error_deg(R, I, symmetric=True).round(decimals=6).tolist()  # a turn about y costs nothing
+        0.0
     """
     R_pred = remove_scale(check_matrices(R_pred, "R_pred"))
     R_gt = remove_scale(check_matrices(R_gt, "R_gt"))
@@ -78,6 +93,11 @@ def translation_error_cm(t_pred: torch.Tensor, t_gt: torch.Tensor) -> torch.Tens
 
     Returns:
         (...) centimetres.
+
+    Example:
+        >>> cm = translation_error_cm(torch.tensor([0.03, 0.0, 1.04]), torch.tensor([0.0, 0.0, 1.0]))
+        >>> round(float(cm), 4)
+        5.0
     """
     t_pred = check_vectors(t_pred, "t_pred")
     t_gt = check_vectors(t_gt, "t_gt")
@@ -102,6 +122,17 @@ def nocs_pose_errors(RT_pred: torch.Tensor, RT_gt: torch.Tensor, class_ids: obje
     Returns:
         deg: (...) rotation error in degrees (y-axis angle for bottle, bowl, can and hidden-handle mugs).
         cm: (...) translation error in centimetres.
+
+    Example:
+        A bottle and a camera, both turned by 90 degrees about y and moved by 2 cm:
+
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> pred = make_rt(rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)),
+        ...                torch.tensor([0.02, 0.0, 1.0], dtype=torch.float64)).expand(2, 4, 4)
+        >>> gt = make_rt(torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        >>> deg, cm = nocs_pose_errors(pred, gt, class_ids=["bottle", "camera"])
+        >>> deg.round(decimals=4).tolist(), cm.round(decimals=4).tolist()
+        ([0.0, 90.0], [2.0, 2.0])
     """
     RT_pred = check_pose(RT_pred, "RT_pred")
     RT_gt = check_pose(RT_gt, "RT_gt")
@@ -134,6 +165,14 @@ def add(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor, 
 
     Returns:
         (...) mean distance, in the unit of the model points.
+
+    Example:
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> pts = torch.tensor([[0.1, 0.0, 0.0], [-0.1, 0.0, 0.0]], dtype=torch.float64)
+        >>> half_turn = rotation_about_y(torch.tensor(math.pi, dtype=torch.float64))
+        >>> zero = torch.zeros(3, dtype=torch.float64)
+        >>> add(pts, half_turn, zero, torch.eye(3, dtype=torch.float64), zero).round(decimals=6).tolist()
+        0.2
     """
     _check_add_inputs(model_points, R_pred, t_pred, R_gt, t_gt)
     diff = (transform_points(model_points, make_rt(R_pred, t_pred))
@@ -158,6 +197,16 @@ def add_s(model_points: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor
 
     Returns:
         (...) mean closest-point distance, in the unit of the model points; <= ADD.
+
+    Example:
+        The half turn maps the two points onto each other, so ADD-S sees no error where ADD sees 0.2:
+
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> pts = torch.tensor([[0.1, 0.0, 0.0], [-0.1, 0.0, 0.0]], dtype=torch.float64)
+        >>> half_turn = rotation_about_y(torch.tensor(math.pi, dtype=torch.float64))
+        >>> zero = torch.zeros(3, dtype=torch.float64)
+        >>> add_s(pts, half_turn, zero, torch.eye(3, dtype=torch.float64), zero).round(decimals=6).tolist()
+        0.0
     """
     _check_add_inputs(model_points, R_pred, t_pred, R_gt, t_gt)
     if max_chunk_elements < 1:

@@ -59,6 +59,11 @@ def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor | float) -> tor
 
     Returns:
         (..., 3, 3) rotations, over the broadcast batch shape of ``axis`` and ``angle``.
+
+    Example:
+        >>> R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64), math.pi / 2)
+        >>> (R @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)).round(decimals=6).tolist()  # x turns into y
+        [0.0, 1.0, 0.0]
     """
     axis = check_vectors(axis, "axis")
     norm = torch.linalg.vector_norm(axis, dim=-1)
@@ -96,6 +101,12 @@ def rotation_about_y(angle: torch.Tensor | float, dtype: torch.dtype | None = No
 
     Returns:
         (..., 3, 3) rotations [[c, 0, s], [0, 1, 0], [-s, 0, c]].
+
+    Example:
+        >>> rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)).round(decimals=6).tolist()
+        [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]
+        >>> rotation_about_y(torch.zeros(5)).shape
+        torch.Size([5, 3, 3])
     """
     if isinstance(angle, torch.Tensor) and angle.is_floating_point():
         a = angle if dtype is None else angle.to(dtype)
@@ -122,6 +133,13 @@ def random_rotation(n: int | Sequence[int], generator: torch.Generator | None = 
 
     Returns:
         (n, 3, 3) or (*n, 3, 3) rotations.
+
+    Example:
+        >>> R = random_rotation(4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> R.shape, torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64))
+        (torch.Size([4, 3, 3]), True)
+        >>> torch.linalg.det(R).round(decimals=6).tolist()
+        [1.0, 1.0, 1.0, 1.0]
     """
     shape = (n,) if isinstance(n, int) else tuple(n)
     if any((not isinstance(d, int)) or d < 0 for d in shape):
@@ -155,6 +173,11 @@ def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (...) radians in [0, pi].
+
+    Example:
+        >>> R = rotation_about_y(torch.tensor([0.0, 0.5, 3.0], dtype=torch.float64))
+        >>> geodesic_angle(torch.eye(3, dtype=torch.float64), R).round(decimals=6).tolist()
+        [0.0, 0.5, 3.0]
     """
     R1 = check_matrices(R1, "R1")
     R2 = check_matrices(R2, "R2")
@@ -172,6 +195,11 @@ def rotation_to_vectors(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     Returns:
         green (..., 3): the object's y axis in the camera frame, ``R[..., :, 1]``;
         red (..., 3): the object's x axis, ``R[..., :, 0]``.
+
+    Example:
+        >>> green, red = rotation_to_vectors(rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)))
+        >>> green.tolist(), red.round(decimals=6).tolist()
+        ([0.0, 1.0, 0.0], [0.0, 0.0, -1.0])
     """
     R = check_matrices(R, "R")
     return R[..., :, 1], R[..., :, 0]
@@ -244,6 +272,20 @@ def rotation_from_vectors_svd(green: torch.Tensor, red: torch.Tensor | None = No
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        Perpendicular unit vectors give ``[red, green, red x green]``; other inputs the nearest rotation:
+
+        >>> green, red = torch.tensor([0.0, 0.0, 1.0]), torch.tensor([1.0, 0.0, 0.0])
+        >>> torch.allclose(rotation_from_vectors_svd(green, red), torch.tensor([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]))
+        True
+        >>> R = rotation_from_vectors_svd(torch.tensor([0.1, 2.0, 0.0]), torch.tensor([1.0, 0.3, 0.0]))
+        >>> torch.allclose(R.T @ R, torch.eye(3), atol=1e-6), round(float(torch.linalg.det(R)), 6)
+        (True, 1.0)
+        >>> R = rotation_from_vectors_svd(torch.tensor([0.0, 2.0, 0.0]), torch.tensor([0.0, 0.0, 1.0]),
+        ...                               symmetric=True)  # red ignored: the rotation closest to the identity
+        >>> torch.equal(R, torch.eye(3))
+        True
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
     g = normalize_vectors(green)
@@ -281,6 +323,16 @@ def rotation_from_vectors_orthogonal(green: torch.Tensor, red: torch.Tensor | No
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        >>> g = torch.tensor([0.1, 1.0, 0.0], dtype=torch.float64)
+        >>> r = torch.tensor([1.0, 0.2, 0.1], dtype=torch.float64)
+        >>> torch.allclose(rotation_from_vectors_orthogonal(g, r), rotation_from_vectors_svd(g, r))  # equal confidences
+        True
+        >>> R = rotation_from_vectors_orthogonal(g, r, torch.tensor(1.0, dtype=torch.float64),
+        ...                                      torch.tensor(0.0, dtype=torch.float64))  # green trusted fully
+        >>> torch.allclose(R[:, 1], g / g.norm())
+        True
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
     g = normalize_vectors(green)
@@ -336,6 +388,11 @@ def rotation_from_vectors(green: torch.Tensor, red: torch.Tensor | None = None, 
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        >>> g, r = torch.tensor([0.0, 1.0, 0.1]), torch.tensor([1.0, 0.0, 0.0])
+        >>> torch.allclose(rotation_from_vectors(g, r), rotation_from_vectors(g, r, method="orthogonal"), atol=1e-6)
+        True
     """
     if method == "svd":
         if green_confidence is not None or red_confidence is not None:

@@ -42,6 +42,10 @@ def axis_vector(axis: AxisLike, dtype: torch.dtype | None = None,
 
     Returns:
         (3,) unit vector.
+
+    Example:
+        >>> axis_vector("y").tolist(), axis_vector([0.0, 0.0, 2.0]).tolist()
+        ([0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
     """
     if isinstance(axis, str):
         if axis not in _AXES:
@@ -84,6 +88,12 @@ def n_fold_group(axis: AxisLike, n: int, dtype: torch.dtype | None = None,
 
     Returns:
         (n, 3, 3) rotations, the identity first.
+
+    Example:
+        >>> G = n_fold_group("z", 4, dtype=torch.float64)
+        >>> half_turn = torch.tensor([[-1.0, 0, 0], [0, -1, 0], [0, 0, 1]], dtype=torch.float64)
+        >>> G.shape, torch.allclose(G[2], half_turn)
+        (torch.Size([4, 3, 3]), True)
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n: expected an int >= 1, got {n!r}")
@@ -105,6 +115,10 @@ def two_axis_group(axis_a: AxisLike, axis_b: AxisLike, dtype: torch.dtype | None
     Returns:
         (4, 3, 3): identity, half turn about a, half turn about b, and their product (the half turn
         about a x b).
+
+    Example:
+        >>> two_axis_group("x", "y")[3].tolist()  # half turn about x, then about y: the half turn about z
+        [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
     """
     a = axis_vector(axis_a, dtype, device)
     b = axis_vector(axis_b, a.dtype, a.device)
@@ -135,6 +149,14 @@ def canonicalize_rotation(R: torch.Tensor, group: torch.Tensor) -> tuple[torch.T
     Returns:
         R_star: (..., 3, 3) = R @ group[index].
         index: (...) int64 index of the chosen group element (the first one on ties).
+
+    Example:
+        A box (two 2-fold axes) seen after a half turn about x is the box in its canonical pose:
+
+        >>> G = two_axis_group("x", "y", dtype=torch.float64)
+        >>> R_star, index = canonicalize_rotation(G[1], G)
+        >>> torch.allclose(R_star, torch.eye(3, dtype=torch.float64)), index.item()
+        (True, 1)
     """
     R = check_matrices(R, "R")
     G = _check_group(group, R)
@@ -157,6 +179,14 @@ def canonicalize_circular(R: torch.Tensor, axis: AxisLike = "y") -> torch.Tensor
 
     Returns:
         (..., 3, 3) canonical rotations.
+
+    Example:
+        Any turn about the symmetry axis alone is the same as none:
+
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> R = canonicalize_circular(rotation_about_y(torch.tensor(2.0, dtype=torch.float64)))
+        >>> torch.allclose(R, torch.eye(3, dtype=torch.float64))
+        True
     """
     R = check_matrices(R, "R")
     a = axis_vector(axis, R.dtype, R.device)
@@ -188,6 +218,13 @@ def symmetry_vector_targets(R: torch.Tensor, group: torch.Tensor | None = None, 
         v_ortho: (..., 3) R* v2 (for axis 'y': the red vector). For circular symmetry v_ortho is the
         red vector of the canonical rotation and carries no information the network can learn; FS-Net
         gives it zero loss weight.
+
+    Example:
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> R = rotation_about_y(torch.tensor(1.0, dtype=torch.float64))
+        >>> green, red = symmetry_vector_targets(R, circular=True)
+        >>> green.tolist(), torch.allclose(red, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+        ([0.0, 1.0, 0.0], True)
     """
     R = check_matrices(R, "R")
     if group is not None and circular:
@@ -243,6 +280,12 @@ def symmetric_about_y_mask(categories: object, handle_visible: object = None,
 
     Returns:
         (...) bool tensor, over the broadcast shape of categories and handle_visible.
+
+    Example:
+        >>> symmetric_about_y_mask(["bottle", "camera", "mug", "mug"], handle_visible=[1, 1, 1, 0]).tolist()
+        [True, False, False, True]
+        >>> symmetric_about_y_mask(torch.tensor([1, 2, 3, 4, 5, 6])).tolist()  # class ids, handles visible
+        [True, True, False, True, False, False]
     """
     if device is None and isinstance(categories, torch.Tensor):
         device = categories.device
@@ -279,6 +322,13 @@ def canonical_rotation_for_category(R: torch.Tensor, categories: object,
 
     Returns:
         (..., 3, 3) rotations.
+
+    Example:
+        >>> from fsnet.geometry.rotation import rotation_about_y
+        >>> R = rotation_about_y(torch.tensor([0.5, 0.5], dtype=torch.float64))
+        >>> out = canonical_rotation_for_category(R, ["can", "laptop"])
+        >>> torch.allclose(out[0], torch.eye(3, dtype=torch.float64)), torch.equal(out[1], R[1])
+        (True, True)
     """
     R = check_matrices(R, "R")
     mask = symmetric_about_y_mask(categories, handle_visible, device=R.device)
