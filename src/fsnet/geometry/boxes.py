@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from fsnet.geometry.camera import project_points
+from fsnet.geometry.checks import as_float_tensor, check_trailing_shape
 
 # Sign of (x, y, z) of each corner, in the order of the NOCS ``get_3d_bbox``. The order matters: the
 # legacy NOCS IoU compares corner k of one box with corner k of the other.
@@ -36,24 +37,15 @@ _EDGES: tuple[tuple[int, int], ...] = (
 )
 
 
-def _as_float_tensor(x) -> torch.Tensor:
-    t = torch.as_tensor(x)
-    if not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
-    return t
-
-
-def _check_trailing(t: torch.Tensor, trailing: tuple[int, ...], name: str, what: str) -> None:
-    n = len(trailing)
-    if t.dim() < n or tuple(t.shape[t.dim() - n:]) != trailing:
-        raise ValueError(f"{name}: expected shape {what}, got {tuple(t.shape)}")
-
-
 def corner_signs(dtype: torch.dtype = torch.float32, device=None) -> torch.Tensor:
     """Signs of the 8 box corners in NOCS order.
 
     Returns:
         (8, 3) tensor of +-1; corner k of a box of size ``s`` is ``corner_signs()[k] * s / 2``.
+
+    Example:
+        >>> corner_signs()[[0, 1, 7]].tolist()
+        [[1.0, 1.0, 1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, -1.0]]
     """
     return torch.tensor(_CORNER_SIGNS, dtype=dtype, device=device)
 
@@ -69,9 +61,13 @@ def box_corners(size) -> torch.Tensor:
 
     Returns:
         (..., 8, 3) corners, same unit and dtype as ``size``.
+
+    Example:
+        >>> box_corners(torch.tensor([0.2, 0.4, 0.6], dtype=torch.float64))[[0, 7]].tolist()
+        [[0.1, 0.2, 0.3], [-0.1, -0.2, -0.3]]
     """
-    size = _as_float_tensor(size)
-    _check_trailing(size, (3,), "size", "(..., 3)")
+    size = as_float_tensor(size)
+    check_trailing_shape(size, (3,), "size")
     signs = corner_signs(size.dtype, size.device)
     return signs * (0.5 * size).unsqueeze(-2)
 
@@ -81,6 +77,10 @@ def box_edges() -> torch.Tensor:
 
     Returns:
         (12, 2) int64 tensor.
+
+    Example:
+        >>> box_edges()[:4].tolist()  # the four edges along z
+        [[0, 1], [2, 3], [4, 5], [6, 7]]
     """
     return torch.tensor(_EDGES, dtype=torch.int64)
 
@@ -94,13 +94,18 @@ def transform_points(points, RT) -> torch.Tensor:
 
     Returns:
         (..., N, 3) transformed points ``(RT @ [p; 1])[:3] / (RT @ [p; 1])[3]``.
+
+    Example:
+        >>> RT = make_rt(torch.eye(3), torch.tensor([0.0, 0.0, 1.0]), scale=torch.tensor(2.0))
+        >>> transform_points(torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.25, 0.0]]), RT).tolist()
+        [[1.0, 0.0, 1.0], [0.0, 0.5, 1.0]]
     """
-    points = _as_float_tensor(points)
-    RT = _as_float_tensor(RT)
-    _check_trailing(points, (3,), "points", "(..., N, 3)")
+    points = as_float_tensor(points)
+    RT = as_float_tensor(RT)
+    check_trailing_shape(points, (3,), "points", "(..., N, 3)")
     if points.dim() < 2:
         raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
-    _check_trailing(RT, (4, 4), "RT", "(..., 4, 4)")
+    check_trailing_shape(RT, (4, 4), "RT")
     dtype = torch.promote_types(points.dtype, RT.dtype)
     points, RT = points.to(dtype), RT.to(dtype)
     hom = points @ RT[..., :3, :3].transpose(-1, -2) + RT[..., None, :3, 3]
@@ -118,15 +123,21 @@ def make_rt(R, t, scale=None) -> torch.Tensor:
 
     Returns:
         (..., 4, 4) transforms; leading dims are the broadcast of those of the inputs.
+
+    Example:
+        >>> make_rt(torch.eye(3), torch.tensor([1.0, 2.0, 3.0]), scale=torch.tensor(0.5)).tolist()
+        [[0.5, 0.0, 0.0, 1.0], [0.0, 0.5, 0.0, 2.0], [0.0, 0.0, 0.5, 3.0], [0.0, 0.0, 0.0, 1.0]]
+        >>> make_rt(torch.eye(3), torch.zeros(5, 3)).shape  # leading dims broadcast
+        torch.Size([5, 4, 4])
     """
-    R = _as_float_tensor(R)
-    t = _as_float_tensor(t)
-    _check_trailing(R, (3, 3), "R", "(..., 3, 3)")
-    _check_trailing(t, (3,), "t", "(..., 3)")
+    R = as_float_tensor(R)
+    t = as_float_tensor(t)
+    check_trailing_shape(R, (3, 3), "R")
+    check_trailing_shape(t, (3,), "t")
     dtype = torch.promote_types(R.dtype, t.dtype)
     lead = [R.shape[:-2], t.shape[:-1]]
     if scale is not None:
-        scale = _as_float_tensor(scale)
+        scale = as_float_tensor(scale)
         dtype = torch.promote_types(dtype, scale.dtype)
         lead.append(scale.shape)
     batch = torch.broadcast_shapes(*lead)
@@ -149,6 +160,11 @@ def box_corners_in_camera(RT, size) -> torch.Tensor:
 
     Returns:
         (..., 8, 3) corners in the camera frame, NOCS order.
+
+    Example:
+        >>> RT = make_rt(torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        >>> box_corners_in_camera(RT, torch.tensor([0.2, 0.2, 0.2], dtype=torch.float64))[0].tolist()
+        [0.1, 0.1, 1.1]
     """
     return transform_points(box_corners(size), RT)
 
@@ -163,6 +179,13 @@ def project_box(RT, size, K) -> torch.Tensor:
 
     Returns:
         (..., 8, 2) pixel coordinates (u, v) of the corners, NOCS order; draw with ``box_edges()``.
+
+    Example:
+        >>> K = torch.tensor([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        >>> RT = make_rt(torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        >>> uv = project_box(RT, torch.tensor([0.2, 0.2, 0.2], dtype=torch.float64), K)
+        >>> uv.shape, uv[1].round(decimals=6).tolist()  # corner (+x, +y, -z) at depth 0.9
+        (torch.Size([8, 2]), [61.111111, 51.111111])
     """
     return project_points(box_corners_in_camera(RT, size), K)
 
@@ -196,6 +219,12 @@ def box_2d_from_mask(mask) -> tuple[int, int, int, int]:
 
     Raises:
         ValueError: if the mask is not 2D or has no True pixel.
+
+    Example:
+        >>> mask = torch.zeros(4, 6, dtype=torch.bool)
+        >>> mask[1:3, 2:5] = True
+        >>> box_2d_from_mask(mask)
+        (1, 2, 3, 5)
     """
     m = _as_2d_mask(mask, "mask")
     if m.dtype != torch.bool:
@@ -218,6 +247,12 @@ def boxes_from_instance_mask(mask, ids) -> torch.Tensor:
     Returns:
         (K, 4) int64 boxes ``(y1, x1, y2, x2)``, ``y2``/``x2`` exclusive. An id with no pixel gets the
         sentinel row ``(0, 0, 0, 0)`` (zero area), as the NOCS ``extract_bboxes`` does.
+
+    Example:
+        >>> mask = torch.full((4, 6), 255, dtype=torch.uint8)
+        >>> mask[1:3, 2:5] = 3
+        >>> boxes_from_instance_mask(mask, [3, 7]).tolist()  # id 7 has no pixel
+        [[1, 2, 3, 5], [0, 0, 0, 0]]
     """
     m = _as_2d_mask(mask, "mask")
     if m.is_floating_point() or m.dtype == torch.bool:

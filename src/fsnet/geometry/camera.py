@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
-from fsnet.geometry.rotation import _check_vectors, _require_float
+from fsnet.geometry.checks import check_intrinsics, check_vectors
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -32,6 +32,10 @@ def intrinsics_matrix(fx: float | torch.Tensor, fy: float | torch.Tensor, cx: fl
 
     Returns:
         (3, 3), or (..., 3, 3) for tensor arguments.
+
+    Example:
+        >>> intrinsics_matrix(500.0, 500.0, 320.0, 240.0).tolist()
+        [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
     """
     dtype = dtype or torch.get_default_dtype()
     vals = [torch.as_tensor(v, dtype=dtype, device=device) for v in (fx, fy, cx, cy)]
@@ -54,6 +58,10 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
 
     Returns:
         (3, 3) intrinsics.
+
+    Example:
+        >>> intrinsics_from_dict({"fx": 500.0, "fy": 400.0, "cx": 320.0, "cy": 240.0})[1].tolist()
+        [0.0, 400.0, 240.0]
     """
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in params]
     if missing:
@@ -64,21 +72,13 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
 
 def nocs_real_intrinsics(dtype: torch.dtype | None = None,
                          device: torch.device | str | None = None) -> torch.Tensor:
-    """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``."""
+    """The (3, 3) intrinsics of the NOCS-REAL camera (640x480), from ``fsnet.constants``.
+
+    Example:
+        >>> nocs_real_intrinsics(torch.float64).diagonal().tolist()
+        [591.0125, 590.16775, 1.0]
+    """
     return intrinsics_from_dict(NOCS_REAL_INTRINSICS, dtype=dtype, device=device)
-
-
-def _check_intrinsics(K: object, name: str = "K") -> torch.Tensor:
-    K = torch.as_tensor(K) if isinstance(K, np.ndarray) else K
-    K = _require_float(K, name)
-    if K.ndim < 2 or tuple(K.shape[-2:]) != (3, 3):
-        raise ValueError(f"{name}: expected shape (3, 3) or (..., 3, 3), got {tuple(K.shape)}")
-    last = K[..., 2, :]
-    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
-    if not torch.allclose(last, expected.expand_as(last)):
-        # A transposed K puts (cx, cy, 1) in its last row; catch that here rather than get garbage.
-        raise ValueError(f"{name}: last row must be [0, 0, 1] (is K transposed?), got {last.tolist()}")
-    return K
 
 
 def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = None,
@@ -100,6 +100,15 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
     Returns:
         points: (N, 3) metres, camera frame (x right, y down, z forward), in row-major pixel order.
         pixels: (N, 2) int64 (row, col) of each point.
+
+    Example:
+        >>> K = intrinsics_matrix(100.0, 100.0, 1.0, 0.5, dtype=torch.float64)
+        >>> depth = np.array([[1000, 0], [2000, 1000]], dtype=np.uint16)  # millimetres, 0 = no measurement
+        >>> points, pixels = depth_to_points(depth, K)
+        >>> pixels.tolist()
+        [[0, 0], [1, 0], [1, 1]]
+        >>> points.round(decimals=6).tolist()
+        [[-0.01, -0.005, 1.0], [-0.02, 0.01, 2.0], [0.0, 0.005, 1.0]]
     """
     if isinstance(depth, np.ndarray):
         # torch has no comparison kernels for uint16; go through float64 (exact for 16-bit ints).
@@ -111,7 +120,7 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
     if depth_t.ndim != 2:
         raise ValueError(f"depth: expected shape (H, W), got {tuple(depth_t.shape)}")
     K_in = K
-    K = _check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
+    K = check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
     if K.ndim != 2:
         raise ValueError(f"K: expected shape (3, 3), got {tuple(K.shape)}")
     if dtype is None:
@@ -152,11 +161,19 @@ def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (..., N, 2) pixel coordinates (u, v) = (column, row), in points' dtype.
+
+    Example:
+        Projection inverts ``depth_to_points``: the point of pixel (row, col) lands at (u, v) = (col, row).
+
+        >>> K = intrinsics_matrix(100.0, 100.0, 1.0, 0.5, dtype=torch.float64)
+        >>> points = torch.tensor([[-0.01, -0.005, 1.0], [-0.02, 0.01, 2.0]], dtype=torch.float64)
+        >>> project_points(points, K).round(decimals=6).tolist()
+        [[0.0, 0.0], [0.0, 1.0]]
     """
-    points = _check_vectors(points, "points")
+    points = check_vectors(points, "points")
     if points.ndim < 2:
         raise ValueError(f"points: expected shape (..., N, 3), got {tuple(points.shape)}")
-    K = _check_intrinsics(K).to(dtype=points.dtype, device=points.device)
+    K = check_intrinsics(K).to(dtype=points.dtype, device=points.device)
     try:
         p = points @ K.transpose(-1, -2)
     except RuntimeError:

@@ -1,6 +1,6 @@
 """Rotations from FS-Net's two decoupled vectors, and the basic SO(3) helpers around them.
 
-Conventions (see REFERENCE.md): the "green" vector is the object's y axis in the camera frame,
+Conventions (``docs/conventions.md``): the "green" vector is the object's y axis in the camera frame,
 ``R[..., :, 1]``; the "red" vector is its x axis, ``R[..., :, 0]``. Every function takes any leading
 batch dimensions ``(...)`` and works in float32 and float64 alike.
 
@@ -25,56 +25,17 @@ from collections.abc import Sequence
 
 import torch
 
+from fsnet.geometry.checks import check_mask, check_matrices, check_vectors, require_float
+
 _METHODS = ("svd", "orthogonal")
 
 
-# ----------------------------------------------------------------------------------------------- checks
-def _require_tensor(x: object, name: str) -> torch.Tensor:
-    if not isinstance(x, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
-    return x
+def normalize_vectors(v: torch.Tensor) -> torch.Tensor:
+    """Unit vectors along the last dim; a zero vector is left at zero (no NaN).
 
-
-def _require_float(x: object, name: str) -> torch.Tensor:
-    x = _require_tensor(x, name)
-    if not x.is_floating_point():
-        raise ValueError(f"{name}: expected a floating-point tensor (float32/float64), got {x.dtype}")
-    return x
-
-
-def _check_vectors(x: object, name: str) -> torch.Tensor:
-    """A floating tensor of shape (..., 3)."""
-    x = _require_float(x, name)
-    if x.ndim < 1 or x.shape[-1] != 3:
-        raise ValueError(f"{name}: expected shape (..., 3), got {tuple(x.shape)}")
-    return x
-
-
-def _check_matrices(x: object, name: str) -> torch.Tensor:
-    """A floating tensor of shape (..., 3, 3)."""
-    x = _require_float(x, name)
-    if x.ndim < 2 or tuple(x.shape[-2:]) != (3, 3):
-        raise ValueError(f"{name}: expected shape (..., 3, 3), got {tuple(x.shape)}")
-    return x
-
-
-def _check_mask(mask: object, name: str, batch_shape: torch.Size, device: torch.device) -> torch.Tensor:
-    """A bool tensor (or python bool) broadcastable to ``batch_shape``; returned broadcast."""
-    if isinstance(mask, bool):
-        mask = torch.tensor(mask, device=device)
-    mask = _require_tensor(mask, name)
-    if mask.dtype != torch.bool:
-        raise ValueError(f"{name}: expected a bool tensor, got {mask.dtype}")
-    try:
-        return torch.broadcast_to(mask.to(device), batch_shape)
-    except RuntimeError:
-        raise ValueError(
-            f"{name}: shape {tuple(mask.shape)} does not broadcast to the batch shape {tuple(batch_shape)}"
-        ) from None
-
-
-def _normalize(v: torch.Tensor, name: str = "vector") -> torch.Tensor:
-    """Unit vectors along the last dim; a zero vector is left at zero (no NaN)."""
+    >>> normalize_vectors(torch.tensor([[3.0, 0.0, 4.0], [0.0, 0.0, 0.0]], dtype=torch.float64)).tolist()
+    [[0.6, 0.0, 0.8], [0.0, 0.0, 0.0]]
+    """
     norm = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
     return v / norm.clamp_min(torch.finfo(v.dtype).tiny)
 
@@ -85,7 +46,7 @@ def _any_perpendicular(v: torch.Tensor) -> torch.Tensor:
     idx = v.abs().argmin(dim=-1, keepdim=True)
     e = torch.zeros_like(v).scatter_(-1, idx, 1.0)
     p = e - (e * v).sum(-1, keepdim=True) * v
-    return _normalize(p)
+    return normalize_vectors(p)
 
 
 # ------------------------------------------------------------------------------------ basic rotations
@@ -98,8 +59,13 @@ def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor | float) -> tor
 
     Returns:
         (..., 3, 3) rotations, over the broadcast batch shape of ``axis`` and ``angle``.
+
+    Example:
+        >>> R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64), math.pi / 2)
+        >>> (R @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)).round(decimals=6).tolist()  # x turns into y
+        [0.0, 1.0, 0.0]
     """
-    axis = _check_vectors(axis, "axis")
+    axis = check_vectors(axis, "axis")
     norm = torch.linalg.vector_norm(axis, dim=-1)
     if bool((norm == 0).any()):
         raise ValueError("axis: got a zero vector; a rotation axis needs a direction")
@@ -135,6 +101,12 @@ def rotation_about_y(angle: torch.Tensor | float, dtype: torch.dtype | None = No
 
     Returns:
         (..., 3, 3) rotations [[c, 0, s], [0, 1, 0], [-s, 0, c]].
+
+    Example:
+        >>> rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)).round(decimals=6).tolist()
+        [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]
+        >>> rotation_about_y(torch.zeros(5)).shape
+        torch.Size([5, 3, 3])
     """
     if isinstance(angle, torch.Tensor) and angle.is_floating_point():
         a = angle if dtype is None else angle.to(dtype)
@@ -161,6 +133,13 @@ def random_rotation(n: int | Sequence[int], generator: torch.Generator | None = 
 
     Returns:
         (n, 3, 3) or (*n, 3, 3) rotations.
+
+    Example:
+        >>> R = random_rotation(4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> R.shape, torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64))
+        (torch.Size([4, 3, 3]), True)
+        >>> torch.linalg.det(R).round(decimals=6).tolist()
+        [1.0, 1.0, 1.0, 1.0]
     """
     shape = (n,) if isinstance(n, int) else tuple(n)
     if any((not isinstance(d, int)) or d < 0 for d in shape):
@@ -194,9 +173,14 @@ def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (...) radians in [0, pi].
+
+    Example:
+        >>> R = rotation_about_y(torch.tensor([0.0, 0.5, 3.0], dtype=torch.float64))
+        >>> geodesic_angle(torch.eye(3, dtype=torch.float64), R).round(decimals=6).tolist()
+        [0.0, 0.5, 3.0]
     """
-    R1 = _check_matrices(R1, "R1")
-    R2 = _check_matrices(R2, "R2")
+    R1 = check_matrices(R1, "R1")
+    R2 = check_matrices(R2, "R2")
     # trace(R1^T R2) = sum of the element-wise product; cheaper than a matmul.
     trace = (R1 * R2).sum(dim=(-2, -1))
     return torch.acos(((trace - 1.0) * 0.5).clamp(-1.0, 1.0))
@@ -211,8 +195,13 @@ def rotation_to_vectors(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     Returns:
         green (..., 3): the object's y axis in the camera frame, ``R[..., :, 1]``;
         red (..., 3): the object's x axis, ``R[..., :, 0]``.
+
+    Example:
+        >>> green, red = rotation_to_vectors(rotation_about_y(torch.tensor(math.pi / 2, dtype=torch.float64)))
+        >>> green.tolist(), red.round(decimals=6).tolist()
+        ([0.0, 1.0, 0.0], [0.0, 0.0, -1.0])
     """
-    R = _check_matrices(R, "R")
+    R = check_matrices(R, "R")
     return R[..., :, 1], R[..., :, 0]
 
 
@@ -232,10 +221,10 @@ def _rotation_from_green_only(green: torch.Tensor) -> torch.Tensor:
     x_min = torch.stack([1.0 - gx * gx / denom, -gx, -gx * gz / denom], dim=-1)
     e_x = torch.zeros_like(green)
     e_x[..., 0] = 1.0
-    x_gs = _normalize(e_x - gx.unsqueeze(-1) * green)
+    x_gs = normalize_vectors(e_x - gx.unsqueeze(-1) * green)
     x = torch.where(safe.unsqueeze(-1), x_min, x_gs)
     # Re-orthogonalise: near the switch (1 + gy) carries few digits and x would drift off g's plane.
-    x = _normalize(x - (x * green).sum(-1, keepdim=True) * green)
+    x = normalize_vectors(x - (x * green).sum(-1, keepdim=True) * green)
     z = torch.linalg.cross(x, green, dim=-1)
     return torch.stack([x, green, z], dim=-1)
 
@@ -243,9 +232,9 @@ def _rotation_from_green_only(green: torch.Tensor) -> torch.Tensor:
 def _prepare_pair(green: torch.Tensor, red: torch.Tensor | None,
                   symmetric: torch.Tensor | bool | None) -> tuple[torch.Tensor, torch.Tensor | None,
                                                                   torch.Tensor | None]:
-    green = _check_vectors(green, "green")
+    green = check_vectors(green, "green")
     if red is not None:
-        red = _check_vectors(red, "red")
+        red = check_vectors(red, "red")
         if red.dtype != green.dtype:
             raise ValueError(f"green and red must share a dtype, got {green.dtype} and {red.dtype}")
         try:
@@ -256,7 +245,7 @@ def _prepare_pair(green: torch.Tensor, red: torch.Tensor | None,
             ) from None
     mask = None
     if symmetric is not None:
-        mask = _check_mask(symmetric, "symmetric", green.shape[:-1], green.device)
+        mask = check_mask(symmetric, "symmetric", green.shape[:-1], green.device)
     return green, red, mask
 
 
@@ -283,12 +272,26 @@ def rotation_from_vectors_svd(green: torch.Tensor, red: torch.Tensor | None = No
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        Perpendicular unit vectors give ``[red, green, red x green]``; other inputs the nearest rotation:
+
+        >>> green, red = torch.tensor([0.0, 0.0, 1.0]), torch.tensor([1.0, 0.0, 0.0])
+        >>> torch.allclose(rotation_from_vectors_svd(green, red), torch.tensor([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]))
+        True
+        >>> R = rotation_from_vectors_svd(torch.tensor([0.1, 2.0, 0.0]), torch.tensor([1.0, 0.3, 0.0]))
+        >>> torch.allclose(R.T @ R, torch.eye(3), atol=1e-6), round(float(torch.linalg.det(R)), 6)
+        (True, 1.0)
+        >>> R = rotation_from_vectors_svd(torch.tensor([0.0, 2.0, 0.0]), torch.tensor([0.0, 0.0, 1.0]),
+        ...                               symmetric=True)  # red ignored: the rotation closest to the identity
+        >>> torch.equal(R, torch.eye(3))
+        True
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
-    g = _normalize(green)
+    g = normalize_vectors(green)
     if red is None:
         return _rotation_from_green_only(g)
-    r = _normalize(red)
+    r = normalize_vectors(red)
     M = torch.stack([r, g, torch.zeros_like(g)], dim=-1)  # columns: targets of e_x, e_y, e_z
     U, _, Vh = torch.linalg.svd(M)
     d = torch.linalg.det(U @ Vh)
@@ -320,20 +323,30 @@ def rotation_from_vectors_orthogonal(green: torch.Tensor, red: torch.Tensor | No
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        >>> g = torch.tensor([0.1, 1.0, 0.0], dtype=torch.float64)
+        >>> r = torch.tensor([1.0, 0.2, 0.1], dtype=torch.float64)
+        >>> torch.allclose(rotation_from_vectors_orthogonal(g, r), rotation_from_vectors_svd(g, r))  # equal confidences
+        True
+        >>> R = rotation_from_vectors_orthogonal(g, r, torch.tensor(1.0, dtype=torch.float64),
+        ...                                      torch.tensor(0.0, dtype=torch.float64))  # green trusted fully
+        >>> torch.allclose(R[:, 1], g / g.norm())
+        True
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
-    g = _normalize(green)
+    g = normalize_vectors(green)
     if (green_confidence is None) != (red_confidence is None):
         raise ValueError("give both green_confidence and red_confidence, or neither")
     if red is None:
         return _rotation_from_green_only(g)
-    r = _normalize(red)
+    r = normalize_vectors(red)
     batch = g.shape[:-1]
     if green_confidence is None:
         w_g = torch.full(batch, 0.5, dtype=g.dtype, device=g.device)
     else:
-        c_g = _require_float(green_confidence, "green_confidence")
-        c_r = _require_float(red_confidence, "red_confidence")
+        c_g = require_float(green_confidence, "green_confidence")
+        c_r = require_float(red_confidence, "red_confidence")
         try:
             c_g, c_r = (torch.broadcast_to(c.to(g.dtype), batch) for c in (c_g, c_r))
         except RuntimeError:
@@ -375,6 +388,11 @@ def rotation_from_vectors(green: torch.Tensor, red: torch.Tensor | None = None, 
 
     Returns:
         (..., 3, 3) proper rotations.
+
+    Example:
+        >>> g, r = torch.tensor([0.0, 1.0, 0.1]), torch.tensor([1.0, 0.0, 0.0])
+        >>> torch.allclose(rotation_from_vectors(g, r), rotation_from_vectors(g, r, method="orthogonal"), atol=1e-6)
+        True
     """
     if method == "svd":
         if green_confidence is not None or red_confidence is not None:
