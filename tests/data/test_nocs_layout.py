@@ -24,6 +24,7 @@ from fsnet.data.components.nocs_layout import (
     write_frame,
     write_split_list,
 )
+from fsnet.utils import atomic
 from fsnet.utils.safe_pickle import UnsafePickleError
 
 
@@ -146,7 +147,7 @@ def _listing(folder):
 
 def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
     arrays = make_frame("test", 0, np.random.default_rng(0))
-    real = nl._write_temp
+    real = atomic._write_temp
     calls = []
 
     def failing(path, data):
@@ -155,7 +156,7 @@ def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
             raise OSError("disk full (simulated)")
         return real(path, data)
 
-    monkeypatch.setattr(nl, "_write_temp", failing)
+    monkeypatch.setattr(atomic, "_write_temp", failing)
     folder = tmp_path / "scene_1"
     with pytest.raises(OSError, match="simulated"):
         _write(folder / "0000", arrays)
@@ -178,10 +179,10 @@ def test_failure_while_renaming_leaves_an_incomplete_frame_without_temporaries(t
             raise OSError("power cut (simulated)")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(nl.os, "replace", failing)
+    monkeypatch.setattr(os, "replace", failing)
     with pytest.raises(OSError, match="simulated"):
         _write(folder / "0000", new)
-    monkeypatch.setattr(nl.os, "replace", real_replace)
+    monkeypatch.setattr(os, "replace", real_replace)
     assert not any(name.endswith(".tmp") for name in _listing(folder))
     # the old label went first, so the half-rewritten frame cannot pass as complete
     assert not frame.is_complete()

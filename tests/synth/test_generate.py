@@ -131,10 +131,10 @@ def test_interrupted_run_leaves_no_complete_looking_frame_and_resumes(reference,
             raise KeyboardInterrupt  # the user presses Ctrl-C while frame 6 of 8 is being written
         return real_replace(src, dst, *args, **kwargs)
 
-    monkeypatch.setattr(nocs_layout.os, "replace", replace)
+    monkeypatch.setattr(os, "replace", replace)
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(dataclasses.replace(cfg, root=str(out)))
-    monkeypatch.setattr(nocs_layout.os, "replace", real_replace)
+    monkeypatch.setattr(os, "replace", real_replace)
 
     layout = NocsLayout(out)
     assert layout.dataset_card()["complete"] is False

@@ -27,13 +27,13 @@ from fsnet.data.components.nocs_layout import (
     SPLITS,
     NocsFrame,
     NocsLayout,
-    atomic_write_files,
     check_frame,
     decode_color,
     decode_depth,
     decode_mask,
     read_png,
 )
+from fsnet.utils.atomic import atomic_write_bytes
 
 
 def _splits(choice: str) -> tuple[str, ...]:
@@ -226,7 +226,7 @@ def run_preview(root: str | Path, split: str, frame_indices: list[int], out_dir:
         if not ok:  # pragma: no cover - an 8-bit BGR image always encodes
             raise RuntimeError("cv2 could not encode the preview")
         path = out_dir / f"{frame.name.replace('/', '_')}.png"
-        atomic_write_files([(path, buf.tobytes())])
+        atomic_write_bytes(path, buf.tobytes())
         written.append(path)
     return written
 

@@ -9,9 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from fsnet.metrics.nocs_map import (
     format_table,
     headline,
 )
+from fsnet.utils.atomic import atomic_write_json
 from fsnet.utils.safe_pickle import safe_load
 
 RESULT_SUFFIXES: tuple[str, ...] = (".pkl", ".pickle", ".json")
@@ -104,19 +103,6 @@ def metrics_document(result: dict, iou_mode: str, num_images: int) -> dict:
     }
 
 
-def write_json_atomic(path: Path, document: dict) -> None:
-    """Write JSON to a temporary file beside ``path`` and rename it, so no half-written file remains."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(document, handle, indent=1, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fsnet-score", description="Score NOCS-format pose results (per-image pickles, JSON, or folders).")
@@ -147,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{count} images, {len(files)} file(s), IoU mode {args.iou}; AP in percent "
           f"(classes: {', '.join(CATEGORIES)})")
     print(format_table(headline(result)))
-    write_json_atomic(args.out, document)
+    atomic_write_json(args.out, document)
     print(f"wrote {args.out}")
     return 0
 

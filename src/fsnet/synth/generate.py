@@ -55,6 +55,7 @@ from fsnet.synth.render import Camera, Light, RenderOutput, SceneObject, render
 from fsnet.synth.scene import PlacedObject, Scene, SceneConfig, sample_scene, sample_view
 from fsnet.synth.sensor import DepthSensorConfig, apply_depth_effects
 from fsnet.synth.shape_library import ShapeLibrary, export_obj
+from fsnet.utils.atomic import TEMP_GLOB
 from fsnet.utils.safe_pickle import safe_load
 
 log = logging.getLogger(__name__)
@@ -684,7 +685,7 @@ def _remove_temp_files(root: Path) -> int:
     n = 0
     for base in (root / SUBSET_DIR, *(root / MODELS_DIR / f"real_{s}" for s in SPLITS)):
         if base.is_dir():
-            for path in base.rglob(".*.tmp"):  # the writers' hidden temporary names
+            for path in base.rglob(TEMP_GLOB):  # the atomic writer's hidden temporary names
                 path.unlink(missing_ok=True)
                 n += 1
     return n

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import trimesh
 
 from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, category_id
 from fsnet.synth.shapes import ShapeModel, estimate_handle_faces, make_model, normalise_mesh
+from fsnet.utils.atomic import atomic_write_bytes
 
 SPLITS: tuple[str, ...] = ("train", "test")
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply")
@@ -224,19 +224,6 @@ def obj_text(model: ShapeModel) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def export_obj(library: ShapeLibrary, root: str | os.PathLike) -> list[Path]:
     """Write every model as ``ROOT/obj_models/real_<split>/<name>.obj`` (NOCS layout).
 
@@ -252,7 +239,7 @@ def export_obj(library: ShapeLibrary, root: str | os.PathLike) -> list[Path]:
     out = []
     for m in library:
         path = Path(root) / "obj_models" / f"real_{m.split}" / f"{m.name}.obj"
-        _atomic_write(path, obj_text(m).encode("ascii"))
+        atomic_write_bytes(path, obj_text(m).encode("ascii"))
         out.append(path)
     return out
 

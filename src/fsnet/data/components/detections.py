@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from fsnet.constants import NUM_CATEGORIES
-from fsnet.data.components.nocs_layout import atomic_write_files
+from fsnet.utils.atomic import atomic_write_json
 
 FORMAT = "fsnet-detections"
 VERSION = 1
@@ -182,8 +182,5 @@ def load_detections(path: str | Path) -> list[Detection]:
 
 def save_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
     """Write detections as JSON, atomically; returns the path."""
-    path = Path(path)
     doc = {"format": FORMAT, "version": VERSION, "detections": [d.to_json() for d in detections]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_files([(path, (json.dumps(doc, indent=1) + "\n").encode("utf-8"))])
-    return path
+    return atomic_write_json(path, doc)

@@ -13,18 +13,16 @@ rest of fsnet sees one format::
     ROOT/obj_models/real_{train,test}/<model_name>.obj   normalised models (bounding-box diagonal 1)
     ROOT/dataset_card.json                          optional description written by the generator
 
-The writer makes every file appear atomically (temporary name in the same folder, then ``os.replace``) and
-writes the label pickle last, so a frame is complete if and only if its label file exists. Writes are
-deterministic byte for byte (fixed PNG compression, fixed pickle protocol, canonical label dtypes).
+The writer makes every file appear atomically (:mod:`fsnet.utils.atomic`) and writes the label pickle
+last, so a frame is complete if and only if its label file exists. Writes are deterministic byte for byte
+(fixed PNG compression, fixed pickle protocol, canonical label dtypes).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import re
-import secrets
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -34,6 +32,7 @@ import cv2
 import numpy as np
 
 from fsnet.constants import MASK_BACKGROUND, NUM_CATEGORIES
+from fsnet.utils.atomic import atomic_write_bytes, atomic_write_files, atomic_write_json
 from fsnet.utils.safe_pickle import UnsafePickleError, safe_load, safe_loads
 
 SPLITS: tuple[str, ...] = ("train", "test")
@@ -846,35 +845,6 @@ def check_frame(frame: NocsFrame, bbox_tol: int = DEFAULT_BBOX_TOL_PX,
 # --------------------------------------------------------------------------------------------- writing
 
 
-def _write_temp(path: Path, data: bytes) -> Path:
-    """Write ``data`` under a fresh hidden name next to ``path``; return that name."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 so the umask applies as usual
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return tmp
-
-
-def atomic_write_files(items: Sequence[tuple[Path, bytes]]) -> None:
-    """Make files appear atomically, in order: all contents go to temporary files first, then each is
-    renamed into place with ``os.replace``. On any failure every temporary file is removed."""
-    temps: list[tuple[Path, Path]] = []
-    try:
-        for path, data in items:
-            temps.append((_write_temp(path, data), path))
-        while temps:
-            tmp, path = temps[0]
-            os.replace(tmp, path)
-            temps.pop(0)
-    finally:
-        for tmp, _ in temps:
-            tmp.unlink(missing_ok=True)
-
-
 def _check_image(arr: Any, name: str, shape_tail: tuple[int, ...], dtype: type,
                  hw: tuple[int, int] | None) -> np.ndarray:
     arr = np.asarray(arr)
@@ -954,7 +924,6 @@ def write_frame(frame_prefix: str | Path, color_rgb: np.ndarray, depth_mm: np.nd
         items.append((frame.coord_path, _encode_png(encode_coord(coord_model))))
     items += [(frame.meta_path, meta_text.encode("utf-8")), (frame.label_path, label_bytes)]
 
-    prefix.parent.mkdir(parents=True, exist_ok=True)
     frame.label_path.unlink(missing_ok=True)  # incomplete from here until the new label lands
     if coord_model is None:
         frame.coord_path.unlink(missing_ok=True)
@@ -988,19 +957,9 @@ def write_split_list(root: str | Path, split: str, frames: Iterable[str | NocsFr
         else:
             name = str(item)
         lines.append("/".join(_relative_parts(name, "frames")) + "\n")
-    real_dir.mkdir(parents=True, exist_ok=True)
-    path = real_dir / f"{split}_list.txt"
-    atomic_write_files([(path, "".join(lines).encode("utf-8"))])
-    return path
+    return atomic_write_bytes(real_dir / f"{split}_list.txt", "".join(lines).encode("utf-8"))
 
 
 def write_dataset_card(root: str | Path, card: Mapping[str, Any]) -> Path:
     """Write ``ROOT/dataset_card.json`` atomically (sorted keys, 2-space indent: deterministic)."""
-    try:
-        text = json.dumps(card, sort_keys=True, indent=2, allow_nan=False) + "\n"
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"dataset card must be plain JSON data ({err})") from None
-    Path(root).mkdir(parents=True, exist_ok=True)
-    path = Path(root) / DATASET_CARD
-    atomic_write_files([(path, text.encode("utf-8"))])
-    return path
+    return atomic_write_json(Path(root) / DATASET_CARD, card, indent=2, sort_keys=True)
