@@ -25,9 +25,9 @@ import numpy as np
 import torch
 
 from fsnet.constants import CATEGORIES, CATEGORY_ID, MASK_BACKGROUND, MEAN_SIZES_M, NOCS_REAL_INTRINSICS
-from fsnet.data.components.nocs_layout import frame_prefix, write_frame, write_split_list
 from fsnet.data.components.nocs_objects import NocsObjectDataset, collate_samples
 from fsnet.data.nocs_datamodule import NocsDataModule
+from fsnet.formats.nocs import SUBSET_DIR, frame_prefix, models_dir, write_frame, write_split_list
 from fsnet.geometry.rotation import random_rotation
 
 H, W = 480, 640
@@ -44,7 +44,7 @@ def build_bench_folder(root: Path, n_frames: int, seed: int = 0) -> Path:
     fx, fy, cx, cy = (NOCS_REAL_INTRINSICS[k] for k in ("fx", "fy", "cx", "cy"))
     rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
     for split in ("train", "test"):
-        model_dir = root / "obj_models" / f"real_{split}"
+        model_dir = models_dir(root, split)
         model_dir.mkdir(parents=True, exist_ok=True)
         names = []
         for k in range(n_frames if split == "train" else 2):
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     tmp = None
     root = args.root
-    if not (root / "Real").is_dir():
+    if not (root / SUBSET_DIR).is_dir():
         tmp = tempfile.TemporaryDirectory(prefix="fsnet_bench_data_")
         root = build_bench_folder(Path(tmp.name) / "NOCS", args.frames)
         print(f"{args.root} not found: built a temporary NOCS-layout folder of {args.frames} 640x480 frames "

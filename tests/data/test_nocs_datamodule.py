@@ -10,12 +10,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
-from nocs_tiny import FRAMES
 from torch.utils.data import DataLoader
 
 from fsnet.cli.data import main as data_main
 from fsnet.data.components.augment import AugmentConfig
-from fsnet.data.components.detections import Detection, load_detections, save_detections
 from fsnet.data.components.nocs_objects import (
     SAMPLE_SPEC,
     FrameGroupedSampler,
@@ -24,7 +22,9 @@ from fsnet.data.components.nocs_objects import (
 )
 from fsnet.data.components.points import pixel_point
 from fsnet.data.nocs_datamodule import NocsDataModule, evenly_spaced, train_frame_subset
+from fsnet.formats.detections import Detection, load_detections, save_detections
 from fsnet.utils.config import CONFIG_DIR
+from nocs_tiny import FRAMES
 
 POINTS = {"min_object_points": 5, "n_points": 128}
 

@@ -9,16 +9,16 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
-from nocs_tiny import FRAMES, H, W
 from omegaconf import OmegaConf
 
 from fsnet.constants import MASK_BACKGROUND
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.letterbox import FILL_VALUE, letterbox_affine, warp_image
 from fsnet.data.components.nocs_frames import NocsFrameDataset, collate_frames
-from fsnet.data.components.nocs_layout import NocsLayout, frame_prefix, write_frame, write_split_list
 from fsnet.data.nocs_frame_datamodule import NocsFrameDataModule
+from fsnet.formats.nocs import NocsLayout, frame_prefix, write_frame, write_split_list
 from fsnet.utils.config import CONFIG_DIR
+from nocs_tiny import FRAMES, H, W
 
 SIZE = (64, 96)  # 48 x 64 frames: scale 4/3, 85 x 64 scaled, pad_x = (96 - 85) // 2 = 5, pad_y = 0
 S, PAD_X = 4 / 3, 5.0

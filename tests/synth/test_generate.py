@@ -20,8 +20,7 @@ import pytest
 
 from fsnet.cli.data import run_check
 from fsnet.constants import MASK_BACKGROUND, MEAN_SIZES_M, NOCS_REAL_INTRINSICS, category_name
-from fsnet.data.components import nocs_layout
-from fsnet.data.components.nocs_layout import NocsLayout, check_frame, write_frame
+from fsnet.formats.nocs import SUFFIXES, NocsLayout, check_frame, write_frame
 from fsnet.synth.generate import (
     CameraConfig,
     DatasetExistsError,
@@ -146,8 +145,8 @@ def test_interrupted_run_leaves_no_complete_looking_frame_and_resumes(reference,
     for name in complete:  # every frame that looks complete is complete and final
         frame = layout.frame(name)
         assert check_frame(frame).problems == []
-        for kind in nocs_layout.SUFFIXES:
-            rel = f"Real/{name}{nocs_layout.SUFFIXES[kind]}"
+        for kind in SUFFIXES:
+            rel = f"Real/{name}{SUFFIXES[kind]}"
             assert (out / rel).read_bytes() == files[rel]
     cut_frame = layout.frame("test/scene_1/0001")
     assert cut_frame.color_path.exists() and not cut_frame.is_complete()

@@ -9,7 +9,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from fsnet.cli.train import train
-from fsnet.data.components.detections import load_detections, parse_detections
+from fsnet.formats.detections import load_detections, parse_detections
 from fsnet.utils.config import compose_config
 
 

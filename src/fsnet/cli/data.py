@@ -20,7 +20,8 @@ import numpy as np
 from tqdm import tqdm
 
 from fsnet.constants import CATEGORIES, MASK_BACKGROUND, NUM_CATEGORIES, category_name
-from fsnet.data.components.nocs_layout import (
+from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
+from fsnet.formats.nocs import (
     DATASET_CARD,
     DEFAULT_BBOX_TOL_PX,
     DEFAULT_ROT_TOL,
@@ -28,10 +29,6 @@ from fsnet.data.components.nocs_layout import (
     NocsFrame,
     NocsLayout,
     check_frame,
-    decode_color,
-    decode_depth,
-    decode_mask,
-    read_png,
 )
 from fsnet.utils.atomic import atomic_write_bytes
 

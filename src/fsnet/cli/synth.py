@@ -27,7 +27,7 @@ from fsnet.utils.config import CONFIG_DIR
 def main(cfg: DictConfig) -> None:
     """Generate the dataset the composed config describes; exits with status 1 when it refuses."""
     # Imported here so that `fsnet-synth --help` stays fast.
-    from fsnet.data.components.nocs_layout import NocsLayout
+    from fsnet.formats.nocs import NocsLayout
     from fsnet.synth.generate import DatasetExistsError, generate_dataset
 
     start = time.perf_counter()

@@ -1,13 +1,6 @@
-"""Data: the NOCS-layout reader/writer, per-object point samples and whole frames, augmentation, the Lightning
-DataModules (per-object for the pose network, frames for the detector)."""
+"""Data: per-object point samples and whole frames, augmentation, the Lightning DataModules (per-object for
+the pose network, frames for the detector). The file formats they read live in :mod:`fsnet.formats`."""
 
-from fsnet.data.components.detections import (
-    Detection,
-    detections_from_prediction,
-    load_detections,
-    save_detections,
-)
-from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout, write_frame
 from fsnet.data.nocs_datamodule import NocsDataModule
 from fsnet.data.nocs_frame_datamodule import NocsFrameDataModule
 

@@ -11,7 +11,7 @@ Splits:
   frames from the training list instead and removes them from training (before ``train_fraction``).
   ``val_frames: null`` takes the whole split.
 - test: every test frame, with the ground-truth boxes (``test_boxes: gt``) or the 2D detections of a JSON
-  file (``test_boxes: detections``, see :mod:`fsnet.data.components.detections`).
+  file (``test_boxes: detections``, see :mod:`fsnet.formats.detections`).
 
 Batches are dicts (see :func:`fsnet.data.components.nocs_objects.collate_samples`); dropped samples are
 counted in ``batch["dropped"]``. Training batches are augmented in the collate function, inside the
@@ -31,8 +31,6 @@ import numpy as np
 from torch.utils.data import DataLoader
 
 from fsnet.data.components.augment import AugmentConfig
-from fsnet.data.components.detections import load_detections
-from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout
 from fsnet.data.components.nocs_objects import (
     FrameGroupedSampler,
     NocsCollate,
@@ -40,6 +38,8 @@ from fsnet.data.components.nocs_objects import (
     seed_worker,
 )
 from fsnet.data.components.points import PointConfig
+from fsnet.formats.detections import load_detections
+from fsnet.formats.nocs import NocsFrame, NocsLayout
 
 TRAIN_POINT_DEFAULTS: dict[str, Any] = {}
 """Training uses the :class:`PointConfig` defaults (reference values)."""

@@ -25,9 +25,9 @@ from torch.utils.data import DataLoader
 
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
-from fsnet.data.components.nocs_layout import SUBSET_DIR, NocsFrame, NocsLayout
 from fsnet.data.components.nocs_objects import seed_worker
 from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, split_frame_lists
+from fsnet.formats.nocs import SUBSET_DIR, NocsFrame, NocsLayout
 
 DEFAULT_AUGMENT: Mapping[str, Any] = MappingProxyType(ImageAugmentConfig().to_dict())
 """The default training augmentation: every :class:`ImageAugmentConfig` default (read-only)."""

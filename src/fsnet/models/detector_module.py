@@ -3,7 +3,7 @@
 Batches come from :class:`fsnet.data.nocs_frame_datamodule.NocsFrameDataModule`. Validation and test report
 COCO box mAP (:class:`fsnet.metrics.detection_map.DetectionMAP`: mAP@0.5 and mAP@0.5:0.95, per class) in the
 original image's pixels; the test also writes the detections of every test frame as a detections JSON
-(:mod:`fsnet.data.components.detections`), the input of the pose network's evaluation on detector boxes
+(:mod:`fsnet.formats.detections`), the input of the pose network's evaluation on detector boxes
 (``data.test_boxes=detections data.detections=<that file>``).
 """
 
@@ -20,8 +20,8 @@ import torch.distributed as dist
 from torch import nn
 
 from fsnet.constants import CATEGORIES
-from fsnet.data.components.detections import Detection, detections_from_prediction, save_detections
 from fsnet.data.components.letterbox import boxes_to_original_torch
+from fsnet.formats.detections import Detection, detections_from_prediction, save_detections
 from fsnet.metrics.detection_map import DetectionMAP, format_table
 from fsnet.models.components.anchors import anchor_fitness, kmeans_anchors
 from fsnet.models.components.darknet_weights import load_darknet_weights

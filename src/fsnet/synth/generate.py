@@ -4,7 +4,7 @@ A dataset mirrors NOCS-REAL: ``Real/{train,test}/scene_K/NNNN_*`` with several v
 arrangement per scene (train scenes use the library's train models, test scenes its test models), the
 preprocessed ``NNNN_label.pkl`` of every frame, ``Real/{train,test}_list.txt``, the models as
 ``obj_models/real_{train,test}/*.obj`` and a ``dataset_card.json`` holding the generator config, the
-seed and the counts. Everything goes through :mod:`fsnet.data.components.nocs_layout`.
+seed and the counts. Everything goes through :mod:`fsnet.formats.nocs`.
 
 Per frame: colour (shaded, random light, random object and table colours), depth (uint16 mm after the
 sensor model of :mod:`fsnet.synth.sensor`), the instance mask (ids 1.., 255 background), the NOCS map
@@ -16,8 +16,8 @@ visible when at least ``handle_min_px`` of its pixels show.
 Determinism: a scene is a function of ``(seed, split, scene)`` and a frame of ``(seed, split, scene,
 frame)`` only (their own ``numpy`` generators), so the files are byte-identical for any number of
 workers and a run can be resumed frame by frame. Frames are written by
-:func:`fsnet.data.components.nocs_layout.write_frame` (atomic files, label last): a frame is complete iff
-its label exists, so an interrupted run never leaves a frame that looks complete but is not.
+:func:`fsnet.formats.nocs.write_frame` (atomic files, label last): a frame is complete iff its label
+exists, so an interrupted run never leaves a frame that looks complete but is not.
 """
 
 from __future__ import annotations
@@ -39,13 +39,15 @@ import numpy as np
 from tqdm import tqdm
 
 from fsnet.constants import CATEGORIES, MASK_BACKGROUND, NOCS_REAL_INTRINSICS, category_id
-from fsnet.data.components.nocs_layout import (
+from fsnet.formats.nocs import (
     DATASET_CARD,
     MODELS_DIR,
     SPLITS,
     SUBSET_DIR,
     NocsFrame,
+    frame_name,
     frame_prefix,
+    models_dir,
     pose_matrices,
     write_dataset_card,
     write_frame,
@@ -339,11 +341,6 @@ def frame_tasks(cfg: SynthConfig) -> list[tuple[str, int, int]]:
     return tasks
 
 
-def frame_name(split: str, scene: int, index: int) -> str:
-    """Frame name relative to ``ROOT/Real`` as the split lists write it (``train/scene_1/0000``)."""
-    return f"{split}/scene_{int(scene)}/{int(index):04d}"
-
-
 def build_scene(cfg: SynthConfig, library: ShapeLibrary, split: str, scene: int) -> Scene:
     """The arrangement of scene ``scene`` of ``split`` (drawn from that split's models)."""
     models = library.split(split)
@@ -425,7 +422,7 @@ def model_parts(obj: PlacedObject, smooth: bool, crease_angle_deg: float) -> lis
 
 @dataclass(frozen=True, eq=False)
 class SynthFrame:
-    """One rendered and labelled frame, ready for :func:`fsnet.data.components.nocs_layout.write_frame`.
+    """One rendered and labelled frame, ready for :func:`fsnet.formats.nocs.write_frame`.
 
     Attributes:
         color_rgb: (H, W, 3) uint8.
@@ -433,7 +430,7 @@ class SynthFrame:
         mask: (H, W) uint8 instance ids of annotated visible objects, 255 elsewhere.
         coord_model: (H, W, 3) float32 model coordinates at annotated pixels, NaN elsewhere.
         meta: ``(instance_id, class_id, model_name)`` of the annotated objects.
-        label: the label dict (all keys of ``nocs_layout.LABEL_KEYS``).
+        label: the label dict (all keys of :data:`fsnet.formats.nocs.LABEL_KEYS`).
         table_to_camera: (4, 4) float64 extrinsics of the view.
         rendered: the raw render (depth in metres, all instances including distractors).
         visible_px: instance id -> visible pixel count of every annotated object of the scene.
@@ -674,7 +671,7 @@ def _remove_generated(root: Path) -> None:
     """Remove what fsnet-synth writes (nothing else) from ``root``."""
     shutil.rmtree(root / SUBSET_DIR, ignore_errors=True)
     for split in SPLITS:
-        shutil.rmtree(root / MODELS_DIR / f"real_{split}", ignore_errors=True)
+        shutil.rmtree(models_dir(root, split), ignore_errors=True)
     if (root / MODELS_DIR).is_dir() and not any((root / MODELS_DIR).iterdir()):
         (root / MODELS_DIR).rmdir()
     (root / DATASET_CARD).unlink(missing_ok=True)
@@ -683,7 +680,7 @@ def _remove_generated(root: Path) -> None:
 def _remove_temp_files(root: Path) -> int:
     """Delete temporary files an interrupted writer left behind; returns how many."""
     n = 0
-    for base in (root / SUBSET_DIR, *(root / MODELS_DIR / f"real_{s}" for s in SPLITS)):
+    for base in (root / SUBSET_DIR, *(models_dir(root, s) for s in SPLITS)):
         if base.is_dir():
             for path in base.rglob(TEMP_GLOB):  # the atomic writer's hidden temporary names
                 path.unlink(missing_ok=True)

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, category_id
+from fsnet.formats.nocs import models_dir
 from fsnet.synth.shapes import ShapeModel, estimate_handle_faces, make_model, normalise_mesh
 from fsnet.utils.atomic import atomic_write_bytes
 
@@ -238,7 +239,7 @@ def export_obj(library: ShapeLibrary, root: str | os.PathLike) -> list[Path]:
         raise ValueError(f"expected a ShapeLibrary, got {type(library).__name__}")
     out = []
     for m in library:
-        path = Path(root) / "obj_models" / f"real_{m.split}" / f"{m.name}.obj"
+        path = models_dir(root, m.split) / f"{m.name}.obj"
         atomic_write_bytes(path, obj_text(m).encode("ascii"))
         out.append(path)
     return out

@@ -2,7 +2,7 @@
 # Root: `data.root=/path/to/NOCS` on the command line, or the environment variable FSNET_NOCS_ROOT.
 # Validation: `val_frames` evenly spaced frames of the TEST split (for watching training, not for tuning;
 # `val_split: train` holds them out of the training list instead). Test: every test frame with the
-# ground-truth boxes, or `test_boxes: detections` + `detections: file.json` (fsnet.data.components.detections).
+# ground-truth boxes, or `test_boxes: detections` + `detections: file.json` (fsnet.formats.detections).
 _target_: fsnet.data.nocs_datamodule.NocsDataModule
 root: ${oc.env:FSNET_NOCS_ROOT,${paths.data_dir}/NOCS}
 batch_size: 32

@@ -33,7 +33,7 @@ from fsnet.data.components.image_augment import (
     random_affine,
 )
 from fsnet.data.components.letterbox import FILL_VALUE, letterbox_affine, transform_boxes, warp_image
-from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout
+from fsnet.formats.nocs import NocsFrame, NocsLayout
 
 STRIDE: int = 32
 """The detector's largest stride: input sizes must be multiples of it."""

@@ -27,9 +27,9 @@ from torch.utils.data import Dataset, Sampler
 
 from fsnet.constants import NOCS_REAL_INTRINSICS
 from fsnet.data.components.augment import AugmentConfig, augment_batch
-from fsnet.data.components.detections import Detection
-from fsnet.data.components.nocs_layout import NocsFrame, NocsLayout
 from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
+from fsnet.formats.detections import Detection
+from fsnet.formats.nocs import NocsFrame, NocsLayout
 from fsnet.geometry.camera import intrinsics_from_dict
 
 LIST_KEYS: tuple[str, ...] = ("frame", "frame_gt")

@@ -1,6 +1,7 @@
 """A tiny NOCS-REAL-style dataset (2 train frames, 1 test frame, 64x48 pixels) written with the fsnet writer.
 
-A plain module (not conftest) so that test files can import it by a name no other test folder uses.
+A plain module (not conftest) that test files of any folder import (``tests/conftest.py`` puts ``tests/`` on
+the path); its fixtures are in ``tests/conftest.py``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import numpy as np
 import trimesh
 
 from fsnet.constants import CATEGORY_ID, MASK_BACKGROUND
-from fsnet.data.components.nocs_layout import frame_prefix, pose_matrices, write_frame, write_split_list
+from fsnet.formats.nocs import frame_name, frame_prefix, models_dir, pose_matrices, write_frame, write_split_list
 
 H, W = 48, 64
 # split -> (model name, category, bounding-box extents before normalisation to diagonal 1)
@@ -72,7 +73,7 @@ def build_tiny_nocs(root: Path, seed: int = 0) -> dict[str, dict]:
     rng = np.random.default_rng(seed)
     written: dict[str, dict] = {}
     for split, models in MODELS.items():
-        model_dir = root / "obj_models" / f"real_{split}"
+        model_dir = models_dir(root, split)
         model_dir.mkdir(parents=True, exist_ok=True)
         for name, _, ext in models:
             mesh = trimesh.creation.box(extents=np.asarray(ext) / np.linalg.norm(ext))
@@ -83,7 +84,7 @@ def build_tiny_nocs(root: Path, seed: int = 0) -> dict[str, dict]:
             arrays = make_frame(split, k, rng)
             write_frame(frame_prefix(root, split, scene, index), arrays["color"], arrays["depth"],
                         arrays["mask"], arrays["coord"], arrays["meta"], arrays["label"])
-            name = f"{split}/scene_{scene}/{index:04d}"
+            name = frame_name(split, scene, index)
             names.append(name)
             written[name] = arrays
         write_split_list(root, split, names)

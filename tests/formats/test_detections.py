@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fsnet.data.components.detections import Detection, detections_from_prediction
+from fsnet.formats.detections import Detection, detections_from_prediction
 
 
 def test_boxes_round_outwards_classes_shift_and_centres_become_pixels():

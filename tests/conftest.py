@@ -1,4 +1,4 @@
-"""Fixtures of the data tests: a tiny NOCS-layout dataset built once per module, and private copies."""
+"""Shared fixtures: a tiny NOCS-layout dataset (``nocs_tiny``) built once per module, and private copies."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+
 from nocs_tiny import build_tiny_nocs
 
 
