@@ -197,15 +197,17 @@ def box_2d_from_mask(mask) -> tuple[int, int, int, int]:
     Raises:
         ValueError: if the mask is not 2D or has no True pixel.
     """
-    m = _as_2d_mask(mask, "mask")
-    if m.dtype != torch.bool:
+    # numpy: the result is Python ints anyway, and numpy is ~20x faster than torch on one image (the synthetic
+    # data generator and the NOCS writer box every instance of every frame)
+    m = np.asarray(mask.detach().cpu() if isinstance(mask, torch.Tensor) else mask)
+    if m.ndim != 2:
+        raise ValueError(f"mask: expected a (H, W) image, got shape {tuple(m.shape)}")
+    if m.dtype != np.bool_:
         m = m != 0
-    rows, cols = m.any(1), m.any(0)
-    if not bool(rows.any()):
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    if not rows.size:
         raise ValueError("mask: empty (no True pixel), it has no 2D box")
-    (y1,), (y2,) = _first_last(rows[None])
-    (x1,), (x2,) = _first_last(cols[None])
-    return int(y1), int(x1), int(y2), int(x2)
+    return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
 
 
 def boxes_from_instance_mask(mask, ids) -> torch.Tensor:

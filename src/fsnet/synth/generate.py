@@ -53,6 +53,7 @@ from fsnet.formats.nocs import (
     write_frame,
     write_split_list,
 )
+from fsnet.geometry.boxes import box_2d_from_mask
 from fsnet.synth.render import Camera, Light, RenderOutput, SceneObject, render
 from fsnet.synth.scene import PlacedObject, Scene, SceneConfig, sample_scene, sample_view
 from fsnet.synth.sensor import DepthSensorConfig, apply_depth_effects
@@ -520,11 +521,7 @@ def render_frame(cfg: SynthConfig, scene: Scene, table_to_camera: np.ndarray, rn
         R = np.stack([T[:3, :3] @ o.rotation for o in kept])
         t = np.stack([T[:3, :3] @ o.translation + T[:3, 3] for o in kept])
         s = np.array([o.scale for o in kept])
-        boxes = []
-        for o in kept:
-            on = mask == o.instance_id
-            rows, cols = np.flatnonzero(on.any(axis=1)), np.flatnonzero(on.any(axis=0))
-            boxes.append([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1])  # [y1, x1, y2, x2), exclusive ends
+        boxes = [box_2d_from_mask(mask == o.instance_id) for o in kept]  # [y1, x1, y2, x2), exclusive ends
         handle = [int(handle_counts[o.instance_id + 1] >= cfg.handle_min_px) if "handle" in o.part_names
                   else 1 for o in kept]
         label = {

@@ -18,6 +18,7 @@ from fsnet.formats.nocs.coord import decode_coord
 from fsnet.formats.nocs.labels import DEFAULT_ROT_TOL, label_problems
 from fsnet.formats.nocs.layout import REQUIRED_FILES, SPLITS, NocsFrame
 from fsnet.formats.nocs.meta import MetaEntry
+from fsnet.geometry.boxes import box_2d_from_mask
 from fsnet.utils.safe_pickle import UnsafePickleError, safe_loads
 
 DEFAULT_BBOX_TOL_PX = 5
@@ -64,9 +65,7 @@ def consistency_problems(mask: np.ndarray, meta: Sequence[MetaEntry], label: Map
         if iid not in in_mask:
             problems.append(("label", f"instance_ids[{i}] = {iid} not present in the mask"))
             continue
-        on = mask == iid
-        rows, cols = np.flatnonzero(on.any(axis=1)), np.flatnonzero(on.any(axis=0))
-        extent = [int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1]
+        extent = list(box_2d_from_mask(mask == iid))
         box = np.asarray(label["bboxes"])[i].astype(np.int64).tolist()
         off = int(np.abs(np.subtract(box, extent)).max())
         if off > bbox_tol:
