@@ -20,7 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from fsnet.synth.generate import SynthConfig, available_cores, generate_dataset
+from fsnet.synth.config import SynthConfig
+from fsnet.synth.generate import available_cores, generate_dataset
 
 
 def _files(root: Path) -> dict[str, bytes]:

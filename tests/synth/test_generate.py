@@ -1,6 +1,6 @@
-"""Tests of the synthetic dataset generator: determinism across workers, refusal / overwrite / resume after
-an interruption, the layout checker, geometric consistency of depth, NOCS map and labels, visibility and
-handle visibility, the ``fsnet-synth`` command and its configs."""
+"""Tests of the synthetic dataset run (fsnet.synth.generate): determinism across workers, refusal / overwrite /
+resume after an interruption, the layout checker, geometric consistency of depth, NOCS map and labels in the
+written files, the ``fsnet-synth`` command."""
 
 from __future__ import annotations
 
@@ -17,32 +17,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synth_tiny import tiny
 
 from fsnet.cli.data import run_check
-from fsnet.constants import MASK_BACKGROUND, MEAN_SIZES_M, NOCS_REAL_INTRINSICS, category_name
-from fsnet.formats.nocs import SUFFIXES, NocsLayout, check_frame, write_frame
-from fsnet.synth.generate import (
-    CameraConfig,
-    DatasetExistsError,
-    FrameWorker,
-    SynthConfig,
-    frame_tasks,
-    generate_dataset,
-    render_frame,
-)
+from fsnet.constants import MEAN_SIZES_M, category_name
+from fsnet.formats.nocs import SUFFIXES, NocsLayout, check_frame
+from fsnet.synth.config import CameraConfig, SynthConfig
+from fsnet.synth.generate import DatasetExistsError, frame_tasks, generate_dataset
 from fsnet.synth.render import Camera
-from fsnet.synth.scene import SceneConfig, look_at, rest_on_table, sample_scene
 from fsnet.synth.sensor import noise_sigma_mm
-from fsnet.utils.config import compose_config
-
-
-def tiny(root: Path | str, **changes) -> SynthConfig:
-    """A config of 8 frames at 160x120 (2 scenes of 2 frames per split)."""
-    base = dict(train_frames=4, test_frames=4, frames_per_scene=2, camera={"width": 160, "height": 120},
-                models={"train_per_category": 1, "test_per_category": 1}, min_visible_px=20, handle_min_px=3,
-                workers=1, progress=False)
-    base.update(changes)
-    return SynthConfig(root=str(root), **base)
 
 
 def tree(root: Path) -> dict[str, bytes]:
@@ -51,12 +34,14 @@ def tree(root: Path) -> dict[str, bytes]:
             for p in sorted(Path(root).rglob("*")) if p.is_file()}
 
 
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> tuple[Path, SynthConfig, dict[str, bytes]]:
     root = tmp_path_factory.mktemp("synth") / "ref"
     cfg = tiny(root)
     assert generate_dataset(cfg) == root
     return root, cfg, tree(root)
+
 
 
 def test_layout_passes_the_checker_and_card_counts_match(reference):
@@ -86,12 +71,14 @@ def test_layout_passes_the_checker_and_card_counts_match(reference):
     assert not any(name.endswith(".tmp") or "/." in name for name in files)
 
 
+
 def test_workers_give_byte_identical_files(reference, tmp_path):
     root, cfg, files = reference
     generate_dataset(dataclasses.replace(cfg, root=str(tmp_path / "w2"), workers=2))
     other = tree(tmp_path / "w2")
     assert sorted(other) == sorted(files)
     assert [k for k in files if files[k] != other[k]] == []
+
 
 
 def test_refuses_existing_output_then_overwrites(reference, tmp_path):
@@ -108,6 +95,7 @@ def test_refuses_existing_output_then_overwrites(reference, tmp_path):
     assert tree(copy) == files  # the stale frame is gone, the rest is regenerated identically
 
 
+
 def test_overwrite_never_deletes_foreign_data(reference, tmp_path):
     _, cfg, _ = reference
     foreign = tmp_path / "nocs"
@@ -117,6 +105,7 @@ def test_overwrite_never_deletes_foreign_data(reference, tmp_path):
         with pytest.raises(DatasetExistsError, match="fsnet-synth"):
             generate_dataset(dataclasses.replace(cfg, root=str(foreign), **{flag: True}))
     assert (foreign / "Real" / "train_list.txt").read_text() == "train/scene_1/0000\n"
+
 
 
 def test_interrupted_run_leaves_no_complete_looking_frame_and_resumes(reference, tmp_path, monkeypatch):
@@ -164,6 +153,13 @@ def test_interrupted_run_leaves_no_complete_looking_frame_and_resumes(reference,
     assert (out / "Real" / "train" / "scene_1" / "0000_color.png").stat().st_mtime_ns == before  # kept
 
 
+
+def test_split_without_models_is_refused():
+    with pytest.raises(ValueError, match="no test models"):
+        generate_dataset(tiny("unused", models={"train_per_category": 1, "test_per_category": 0}))
+
+
+
 def _back_projection_errors(frame, camera: Camera):
     """Per annotated instance: model coordinates from depth + label pose, decoded NOCS map, rays, z, scale and
     mask pixel count."""
@@ -179,6 +175,7 @@ def _back_projection_errors(frame, camera: Camera):
         p = (X - t) @ R / s
         out.append((p, coord[rows, cols].astype(np.float64), rays, z, s, int((mask == iid).sum())))
     return out
+
 
 
 def test_depth_nocs_map_and_pose_agree_exactly_without_noise(tmp_path):
@@ -198,6 +195,7 @@ def test_depth_nocs_map_and_pose_agree_exactly_without_noise(tmp_path):
     assert checked > 1000
 
 
+
 def test_depth_nocs_map_and_pose_agree_within_sensor_noise(reference):
     root, cfg, _ = reference
     camera = cfg.camera.camera()
@@ -215,141 +213,12 @@ def test_depth_nocs_map_and_pose_agree_within_sensor_noise(reference):
             assert 1 - cfg.scene.scale_jitter - 1e-6 <= s / diag <= 1 + cfg.scene.scale_jitter + 1e-6
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory):
-    cfg = tiny(tmp_path_factory.mktemp("w") / "unused", camera={"width": 320, "height": 240},
-               scene={"distractors": (3, 3)}, min_visible_px=50)
-    return FrameWorker(cfg, cfg.models.library(cfg.categories, cfg.seed))
-
-
-def test_distractors_and_barely_visible_objects_are_background(worker):
-    seen_distractor = 0
-    for scene in (1, 2, 3):
-        f = worker.frame("train", scene, 0)
-        arrangement = worker.scene("train", scene)
-        dis_ids = [o.instance_id for o in arrangement.distractors]
-        on_distractor = np.isin(f.rendered.instance, dis_ids)
-        seen_distractor += int(on_distractor.sum())
-        assert np.all(f.mask[on_distractor] == MASK_BACKGROUND)
-        assert not any(name.startswith("distractor") for _, _, name in f.meta)
-        kept = {iid for iid, px in f.visible_px.items() if px >= worker.cfg.min_visible_px}
-        assert set(f.label["instance_ids"].tolist()) == kept == {m[0] for m in f.meta}
-        # Mask and render agree pixel for pixel: kept ids keep all their pixels, the rest is background.
-        expected = np.where(np.isin(f.rendered.instance, list(kept)), f.rendered.instance, MASK_BACKGROUND)
-        np.testing.assert_array_equal(f.mask, expected.astype(np.uint8))
-        assert np.all(np.isnan(f.coord_model[f.mask == MASK_BACKGROUND]))
-        assert not np.isnan(f.coord_model[f.mask != MASK_BACKGROUND]).any()
-    assert seen_distractor > 0
-
-
-def test_visibility_threshold_drops_objects_consistently(worker):
-    f = worker.frame("train", 1, 1)
-    px = sorted(v for v in f.visible_px.values() if v > 0)
-    assert len(px) >= 2
-    threshold = px[len(px) // 2]
-    strict = FrameWorker(dataclasses.replace(worker.cfg, min_visible_px=threshold), worker.library)
-    g = strict.frame("train", 1, 1)
-    kept = {iid for iid, v in f.visible_px.items() if v >= threshold}
-    assert set(g.label["instance_ids"].tolist()) == kept and len(kept) < len(px)
-    for iid, v in f.visible_px.items():
-        if 0 < v < threshold:
-            assert not np.any(g.mask == iid) and np.all(g.mask[f.rendered.instance == iid] == MASK_BACKGROUND)
-
-
-def _frame_without_objects(worker):
-    blind = dataclasses.replace(worker.cfg, min_visible_px=10**7, view_tries=3)
-    return FrameWorker(blind, worker.library).frame("train", 1, 1)
-
-
-def test_frame_without_visible_objects_is_empty(worker):
-    none = _frame_without_objects(worker)
-    assert none.meta == [] and np.all(none.mask == MASK_BACKGROUND) and none.label["bboxes"].shape == (0, 4)
-    assert all(len(v) == 0 for v in none.label.values())
-
-
-def test_views_are_redrawn_until_an_object_shows(worker):
-    # Look-at points up to 1 m away from the objects: a single draw often shows none of them.
-    scene_cfg = dataclasses.replace(worker.cfg.scene, target_jitter_m=1.0)
-    once, retry = (FrameWorker(dataclasses.replace(worker.cfg, scene=scene_cfg, view_tries=n), worker.library)
-                   for n in (1, 40))
-    tasks = [("train", s, i) for s in (1, 2, 3) for i in range(3)]
-    missed = [t for t in tasks if not once.frame(*t).meta]
-    assert missed
-    assert all(retry.frame(*t).meta for t in missed)
-
-
-def test_frame_without_visible_objects_can_be_written(worker, tmp_path):
-    none = _frame_without_objects(worker)
-    written = write_frame(tmp_path / "Real" / "train" / "scene_1" / "0000", none.color_rgb, none.depth_mm,
-                          none.mask, none.coord_model, none.meta, none.label)
-    assert check_frame(written).problems == []
-
-
-def test_handle_visibility_follows_the_view(worker):
-    mug = worker.library.of_category("mug", "train")[0]
-    cfg = SceneConfig(objects=(1, 1), distractors=(0, 0), tilt_prob=0.0, lying_prob=0.0)
-    scene = sample_scene([mug], np.random.default_rng(0), cfg)
-    obj = scene.objects[0]
-    upright = dataclasses.replace(obj, rotation=np.eye(3),  # handle toward table +x
-                                  translation=np.array([0.0, rest_on_table(mug.mesh.vertices, obj.scale,
-                                                                            np.eye(3)), 0.0]))
-    scene = dataclasses.replace(scene, objects=(upright,))
-    target = np.array([0.0, 0.04, 0.0])
-    results = {}
-    for side, azimuth in (("handle side", 90.0), ("profile", 0.0), ("behind", 270.0)):
-        a, e = np.radians(azimuth), np.radians(10.0)
-        eye = target + 0.5 * np.array([np.cos(e) * np.sin(a), np.sin(e), np.cos(e) * np.cos(a)])
-        f = render_frame(worker.cfg, scene, look_at(eye, target), np.random.default_rng(1))
-        handle_px = int(((f.rendered.instance == 1) & (f.rendered.face_label == 1)).sum())
-        results[side] = (int(f.label["handle_visibility"][0]), handle_px)
-    assert results["handle side"][0] == 1 and results["handle side"][1] > 100
-    assert results["profile"][0] == 1
-    assert results["behind"] == (0, 0)
-
-
-def test_camera_defaults_are_nocs_real_and_scale_with_the_image():
-    assert CameraConfig().camera() == Camera.nocs_real()
-    half = CameraConfig(width=320, height=240).camera()
-    assert half.fx == pytest.approx(NOCS_REAL_INTRINSICS["fx"] / 2)
-    assert half.cx == pytest.approx((NOCS_REAL_INTRINSICS["cx"] + 0.5) / 2 - 0.5)
-    own = CameraConfig(width=100, height=80, fx=90.0, fy=91.0, cx=49.5, cy=39.5).camera()
-    assert (own.fx, own.fy, own.cx, own.cy, own.width, own.height) == (90.0, 91.0, 49.5, 39.5, 100, 80)
-
-
-def test_invalid_configs_are_refused():
-    with pytest.raises(ValueError, match="train_frames"):
-        SynthConfig(root="x", train_frames=-1)
-    with pytest.raises(ValueError, match="resume"):
-        SynthConfig(root="x", overwrite=True, resume=True)
-    with pytest.raises(ValueError, match="all of fx"):
-        CameraConfig(fx=500.0)
-    with pytest.raises(ValueError, match="unknown key"):
-        SynthConfig.from_mapping({"root": "x", "trian_frames": 3})
-    with pytest.raises(ValueError, match="unknown key"):
-        SynthConfig(root="x", scene={"object": (1, 2)})
-    with pytest.raises(ValueError, match="root"):
-        SynthConfig.from_mapping({"train_frames": 3})
-    with pytest.raises(ValueError, match="no test models"):
-        generate_dataset(tiny("unused", models={"train_per_category": 1, "test_per_category": 0}))
-
-
-def test_yaml_mirrors_the_dataclass_and_presets_compose():
-    cfg = SynthConfig.from_mapping(compose_config("synth"))
-    assert cfg == SynthConfig(root=cfg.root)
-    assert cfg.root.endswith("synthetic")
-    demo = SynthConfig.from_mapping(compose_config("synth", ["+preset=demo", "workers=2"]))
-    assert 100 <= demo.train_frames + demo.test_frames <= 1000 and demo.workers == 2
-    nocs = SynthConfig.from_mapping(compose_config("synth", ["+preset=nocs_like"]))
-    assert (nocs.train_frames, nocs.test_frames) == (4300, 2750)
-    assert nocs.camera.camera() == Camera.nocs_real()
-    off = SynthConfig.from_mapping(compose_config("synth", ["effects=false", "sensor.noise=false"]))
-    assert off.sensor_config() == type(off.sensor).none() and off.sensor.noise is False
-
 
 def _cli(args: list[str], cwd: Path, env_data: Path) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("fsnet-synth")
     env = {**os.environ, "FSNET_DATA": str(env_data)}
     return subprocess.run([str(exe), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+
 
 
 def test_cli_runs_from_any_directory_and_refuses_a_second_run(tmp_path):
@@ -367,6 +236,7 @@ def test_cli_runs_from_any_directory_and_refuses_a_second_run(tmp_path):
     assert card["counts"]["train"]["frames"] == 2
 
 
+
 @pytest.mark.slow
 def test_killed_process_resumes_to_identical_files(reference, tmp_path):
     """SIGKILL a real run mid-way (no cleanup at all), then resume: same bytes as an uninterrupted run."""
@@ -376,7 +246,8 @@ def test_killed_process_resumes_to_identical_files(reference, tmp_path):
     generate_dataset(cfg)
     files = tree(tmp_path / "ref")
     out = tmp_path / "killed"
-    code = ("import sys; from fsnet.synth.generate import SynthConfig, generate_dataset; "
+    code = ("import sys; from fsnet.synth.config import SynthConfig; "
+            "from fsnet.synth.generate import generate_dataset; "
             "generate_dataset(SynthConfig.from_mapping(json.loads(sys.argv[1])))")
     spec = {**cfg.identity(), "root": str(out), "workers": 1, "progress": False}
     proc = subprocess.Popen([sys.executable, "-c", "import json; " + code, json.dumps(spec)])

@@ -8,7 +8,7 @@
 #   fsnet-synth sensor.noise=false sensor.blob_dropout=true
 #   fsnet-synth resume=true                      # complete an interrupted run (same config)
 #
-# The values mirror the defaults of fsnet.synth.generate.SynthConfig (a test keeps the two in sync);
+# The values mirror the defaults of fsnet.synth.config.SynthConfig (a test keeps the two in sync);
 # the docstrings of SynthConfig, SceneConfig and DepthSensorConfig explain every key.
 defaults:
   - _self_

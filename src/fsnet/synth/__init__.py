@@ -1,6 +1,8 @@
-"""The project's synthetic RGB-D data in the NOCS layout: shapes, scenes, renderer, sensor effects, writer."""
+"""The project's synthetic RGB-D data in the NOCS layout: shapes, scenes, renderer, sensor effects, frames, and
+the dataset run (config, workers, output folder)."""
 
-from fsnet.synth.generate import SynthConfig, generate_dataset
+from fsnet.synth.config import SynthConfig
+from fsnet.synth.generate import generate_dataset
 from fsnet.synth.render import Camera, Light, PlaneTexture, RenderOutput, SceneObject, TablePlane, render
 from fsnet.synth.sensor import DepthSensorConfig, apply_depth_effects, quantise_depth
 from fsnet.synth.shape_library import ShapeLibrary, export_obj, save_shape_gallery

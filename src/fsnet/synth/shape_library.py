@@ -16,11 +16,10 @@ import numpy as np
 import trimesh
 
 from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, category_id
-from fsnet.formats.nocs import models_dir
+from fsnet.formats.nocs import SPLITS, models_dir
 from fsnet.synth.shapes import ShapeModel, estimate_handle_faces, make_model, normalise_mesh
 from fsnet.utils.atomic import atomic_write_bytes
 
-SPLITS: tuple[str, ...] = ("train", "test")
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply")
 
 
@@ -350,4 +349,4 @@ def save_shape_gallery(
     return out
 
 
-__all__ = ["MESH_SUFFIXES", "SPLITS", "ShapeLibrary", "export_obj", "obj_text", "save_shape_gallery"]
+__all__ = ["MESH_SUFFIXES", "ShapeLibrary", "export_obj", "obj_text", "save_shape_gallery"]
