@@ -32,11 +32,13 @@ from fsnet.utils.config import CONFIG_DIR, compose_config  # noqa: E402
 
 def ensure_data(cfg: DictConfig) -> None:
     """Generate the synthetic default dataset at ``data.root`` when it is missing and allowed."""
+    from fsnet.formats.nocs import SUBSET_DIR
+
     root = Path(cfg.data.root)
-    if (root / "Real").is_dir():
+    if (root / SUBSET_DIR).is_dir():
         return
     if not cfg.generate_data:
-        raise FileNotFoundError(f"{root}: no NOCS-layout dataset here (expected {root / 'Real'}); "
+        raise FileNotFoundError(f"{root}: no NOCS-layout dataset here (expected {root / SUBSET_DIR}); "
                                 "point data.root at one, or set generate_data=true to generate the default")
     from fsnet.synth.generate import generate_dataset
 
