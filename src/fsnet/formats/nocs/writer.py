@@ -51,14 +51,15 @@ def write_frame(frame_prefix: str | Path, color_rgb: np.ndarray, depth_mm: np.nd
     is removed before anything is replaced, so a failed rewrite leaves an incomplete frame, never a mix.
 
     Args:
-        frame_prefix: e.g. ``ROOT/Real/train/scene_1/0000`` (see :func:`frame_prefix`); folders are created.
+        frame_prefix: e.g. ``ROOT/Real/train/scene_1/0000`` (see :func:`.layout.frame_prefix`); folders are
+            created.
         color_rgb: (H, W, 3) uint8 RGB.
         depth_mm: (H, W) uint16 millimetres.
         mask: (H, W) uint8 instance ids, 255 = background.
         coord_model: (H, W, 3) float model coordinates in [-0.5, 0.5] (NaN = background), or None to
             write no NOCS map (an old one is removed).
         meta: ``(instance_id, class_id, model_name)`` per instance, visible or not.
-        label: the label dict (see :meth:`NocsFrame.load_label`); size, poses and handle_visibility are
+        label: the label dict (see :meth:`.layout.NocsFrame.load_label`); size, poses and handle_visibility are
             optional. It is stored with canonical dtypes.
         validate: also check the mask and label against meta (as ``fsnet-data check`` does).
         bbox_tol: pixels, for the box check of ``validate``.
