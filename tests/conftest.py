@@ -1,6 +1,10 @@
-"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset."""
+"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, and a
+tiny NOCS-layout dataset (``nocs_tiny``) built once per module with private copies."""
 
 from __future__ import annotations
+
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -9,6 +13,7 @@ from omegaconf import OmegaConf
 
 from fsnet.ops import native_kernel_error
 from fsnet.utils.config import compose_config
+from nocs_tiny import build_tiny_nocs
 
 
 @pytest.fixture
@@ -43,3 +48,18 @@ def tiny_fsnet(tiny_net_config):
     kwargs = OmegaConf.to_container(tiny_net_config, resolve=True)
     target = get_class(kwargs.pop("_target_"))
     return lambda **overrides: target(**{**kwargs, **overrides})
+
+
+@pytest.fixture(scope="module")
+def tiny_nocs(tmp_path_factory) -> tuple[Path, dict[str, dict]]:
+    """(root, arrays per frame) of a tiny dataset built once per test module; do not modify it."""
+    root = tmp_path_factory.mktemp("nocs") / "NOCS"
+    return root, build_tiny_nocs(root)
+
+
+@pytest.fixture
+def tiny_copy(tiny_nocs, tmp_path) -> Path:
+    """A private copy of the tiny dataset that a test may break."""
+    root = tmp_path / "NOCS"
+    shutil.copytree(tiny_nocs[0], root)
+    return root
