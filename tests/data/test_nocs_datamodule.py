@@ -310,3 +310,44 @@ def test_module_argument_validation(tiny_nocs):
     with pytest.raises(RuntimeError, match="setup"):
         NocsDataModule(root).train_dataloader()
     assert FRAMES["train"]  # the tiny builder's layout is what these tests assume
+
+
+def test_a_folder_with_only_the_test_split_serves_the_test_stage(tiny_copy):
+    import shutil
+
+    shutil.rmtree(tiny_copy / "Real" / "train")
+    (tiny_copy / "Real" / "train_list.txt").unlink()
+    shutil.rmtree(tiny_copy / "obj_models" / "real_train")
+    dm = module(tiny_copy)
+    dm.setup("test")
+    assert len(dm.test_set) == 2 and dm.test_set[0] is not None
+    with pytest.raises(FileNotFoundError, match="train"):
+        module(tiny_copy).setup("fit")
+
+
+def test_an_evaluation_sample_depends_on_its_frame_and_slot_only(tiny_nocs):
+    from fsnet.data.components.nocs_objects import evaluation_generator, object_item
+    from fsnet.data.components.points import PointConfig
+    from fsnet.data.nocs_datamodule import TEST_POINT_DEFAULTS
+
+    root, written = tiny_nocs
+    points = PointConfig.from_mapping({"n_points": 64}, **TEST_POINT_DEFAULTS)
+    f0, f1 = (f"train/scene_{k}/0000" for k in (1, 2))
+    boxes = {name: written[name]["label"]["bboxes"] for name in (f0, f1)}
+    classes = {name: written[name]["label"]["class_ids"] for name in (f0, f1)}
+
+    def det(name, row):
+        return Detection(name, tuple(boxes[name][row]), int(classes[name][row]), 0.5)
+
+    # The same detections in two file orders: the frames' own orders (slots) stay the same.
+    a = NocsObjectDataset(root, "train", points=points, detections=[det(f0, 0), det(f1, 0), det(f0, 1)])
+    b = NocsObjectDataset(root, "train", points=points, detections=[det(f1, 0), det(f0, 0), det(f0, 1)])
+    assert a.items_of_frame(0).tolist() == [0, 2] and b.items_of_frame(0).tolist() == [1, 2]
+    assert torch.equal(a[0]["points"], b[1]["points"]) and torch.equal(a[2]["points"], b[2]["points"])
+    assert torch.equal(a[1]["points"], b[0]["points"])
+    # ... and equal to the sample built directly from (seed, frame 0, slot 1).
+    depth, mask = a.frame_images(0)
+    direct = object_item(depth, mask, a.K, a.object_query(2), a.cfg, 0, generator=evaluation_generator(0, 0, 1))
+    assert torch.equal(direct["points"], a[2]["points"])
+    other = object_item(depth, mask, a.K, a.object_query(2), a.cfg, 0, generator=evaluation_generator(1, 0, 1))
+    assert not torch.equal(other["points"], a[2]["points"])  # the seed matters

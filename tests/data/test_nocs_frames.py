@@ -245,3 +245,13 @@ def test_frames_yaml_lists_every_argument_and_instantiates(tiny_nocs, monkeypatc
     assert dm.augment_cfg == ImageAugmentConfig()
     dm.setup("validate")
     assert len(dm.val_set) == 1
+
+
+def test_frame_datamodule_tests_on_a_folder_without_the_train_split(tiny_copy):
+    import shutil
+
+    shutil.rmtree(tiny_copy / "Real" / "train")
+    (tiny_copy / "Real" / "train_list.txt").unlink()
+    dm = NocsFrameDataModule(tiny_copy, image_size=[64, 96], num_workers=0)
+    dm.setup("test")
+    assert len(dm.test_set) == 1 and dm.train_set is None

@@ -87,21 +87,45 @@ def evenly_spaced(n: int, k: int | None) -> np.ndarray:
     return np.unique(np.floor(np.arange(k) * (n / k)).astype(np.int64))
 
 
+STAGE_SETS: dict[str | None, tuple[str, ...]] = {
+    None: ("train", "val", "test"), "fit": ("train", "val"), "validate": ("val",), "test": ("test",),
+    "predict": ("test",),
+}
+"""The frame sets each Lightning stage needs (``setup(stage)``); a stage reads only the splits of its sets."""
+
+
 def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None, train_fraction: float,
-                      subset_seed: int) -> dict[str, list[NocsFrame]]:
+                      subset_seed: int, sets: Sequence[str] = ("train", "val", "test")
+                      ) -> dict[str, list[NocsFrame]]:
     """The train, val and test frames of a dataset, by the rules of this module's docstring (shared by the
     per-object and the frame DataModules): val is ``val_frames`` evenly spaced frames of the test list, or of
-    the training list (then held out of training); ``train_fraction`` applies after that."""
-    train = layout.split_frames("train")
-    test = layout.split_frames("test")
-    source = test if val_split == "test" else train
-    val_idx = evenly_spaced(len(source), val_frames)
-    val = [source[i] for i in val_idx]
-    if val_split == "train":
-        held = set(val_idx.tolist())
-        train = [f for i, f in enumerate(train) if i not in held]
-    train = train_frame_subset(train, train_fraction, subset_seed)
-    return {"train": train, "val": val, "test": test}
+    the training list (then held out of training); ``train_fraction`` applies after that.
+
+    Only the sets named in ``sets`` are returned and only the splits they need are read, so a folder that
+    holds nothing but ``Real/test`` serves the test set.
+    """
+    lists: dict[str, list[NocsFrame]] = {}
+
+    def split(name: str) -> list[NocsFrame]:
+        if name not in lists:
+            lists[name] = layout.split_frames(name)
+        return lists[name]
+
+    out: dict[str, list[NocsFrame]] = {}
+    if "val" in sets or ("train" in sets and val_split == "train"):
+        source = split(val_split)
+        val_idx = evenly_spaced(len(source), val_frames)
+        if "val" in sets:
+            out["val"] = [source[i] for i in val_idx]
+    if "train" in sets:
+        train = split("train")
+        if val_split == "train":
+            held = set(val_idx.tolist())
+            train = [f for i, f in enumerate(train) if i not in held]
+        out["train"] = train_frame_subset(train, train_fraction, subset_seed)
+    if "test" in sets:
+        out["test"] = split("test")
+    return out
 
 
 def _plain(value: Any) -> Any:
@@ -207,10 +231,10 @@ class NocsDataModule(L.LightningDataModule):
             self._layout = NocsLayout(self.root)
         return self._layout
 
-    def split_frames(self) -> dict[str, list[NocsFrame]]:
-        """The frames of the train, val and test sets (no labels read)."""
+    def split_frames(self, stage: str | None = None) -> dict[str, list[NocsFrame]]:
+        """The frames of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test); no labels read."""
         return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
-                                 self.subset_seed)
+                                 self.subset_seed, STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def _dataset(self, split: str, frames: list[NocsFrame], cfg: PointConfig, train: bool,
                  detections: bool = False) -> NocsObjectDataset:
@@ -221,7 +245,7 @@ class NocsDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
-        frames = self.split_frames()
+        frames = self.split_frames(stage)
         if stage in (None, "fit") and self.train_set is None:
             self.train_set = self._dataset("train", frames["train"], self.train_cfg, train=True)
         if stage in (None, "fit", "validate") and self.val_set is None:

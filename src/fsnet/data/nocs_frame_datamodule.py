@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
 from fsnet.data.components.nocs_objects import seed_worker
-from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, split_frame_lists
+from fsnet.data.nocs_datamodule import STAGE_SETS, VAL_SPLITS, _plain, split_frame_lists
 from fsnet.formats.nocs import SUBSET_DIR, NocsFrame, NocsLayout
 
 DEFAULT_AUGMENT: Mapping[str, Any] = MappingProxyType(ImageAugmentConfig().to_dict())
@@ -127,14 +127,14 @@ class NocsFrameDataModule(L.LightningDataModule):
             self._layout = NocsLayout(self.root)
         return self._layout
 
-    def split_frames(self) -> dict[str, list[NocsFrame]]:
-        """The frames of the train, val and test sets (no labels read)."""
+    def split_frames(self, stage: str | None = None) -> dict[str, list[NocsFrame]]:
+        """The frames of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test); no labels read."""
         return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
-                                 self.subset_seed)
+                                 self.subset_seed, STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
-        frames = self.split_frames()
+        frames = self.split_frames(stage)
 
         def dataset(split: str, name: str, augment: ImageAugmentConfig | None) -> NocsFrameDataset:
             return NocsFrameDataset(self.layout, split, frames[name], self.image_size, augment, self.seed)

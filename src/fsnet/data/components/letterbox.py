@@ -102,6 +102,25 @@ def warp_image(image: np.ndarray, affine: np.ndarray, target_hw: Sequence[int],
     return out
 
 
+def letterbox_input(color: np.ndarray, target_hw: Sequence[int]) -> tuple[torch.Tensor, np.ndarray]:
+    """The detector's input of a colour image: letterboxed to ``target_hw``, channels first, in [0, 1].
+
+    Args:
+        color: (H, W, 3) uint8 RGB.
+        target_hw: (H, W) network input.
+
+    Returns:
+        image: (3, th, tw) float32; affine: (2, 3) float64 original -> input pixels.
+    """
+    affine = letterbox_affine(np.asarray(color).shape[:2], target_hw)
+    return input_tensor(warp_image(color, affine, target_hw)), affine
+
+
+def input_tensor(image: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 RGB -> (3, H, W) float32 in [0, 1], the detector's input layout."""
+    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
+
+
 def transform_boxes(boxes: np.ndarray, affine: np.ndarray) -> np.ndarray:
     """Map boxes through an affine: the axis-aligned box of the 4 mapped corners.
 
@@ -187,6 +206,6 @@ def boxes_to_original_torch(boxes: torch.Tensor, affine: torch.Tensor, orig_hw: 
 
 
 __all__ = [
-    "FILL_VALUE", "boxes_to_original", "boxes_to_original_torch", "invert_affine", "letterbox_affine",
-    "to_homogeneous", "transform_boxes", "warp_image",
+    "FILL_VALUE", "boxes_to_original", "boxes_to_original_torch", "input_tensor", "invert_affine",
+    "letterbox_affine", "letterbox_input", "to_homogeneous", "transform_boxes", "warp_image",
 ]

@@ -32,7 +32,14 @@ from fsnet.data.components.image_augment import (
     mosaic_affines,
     random_affine,
 )
-from fsnet.data.components.letterbox import FILL_VALUE, letterbox_affine, transform_boxes, warp_image
+from fsnet.data.components.letterbox import (
+    FILL_VALUE,
+    input_tensor,
+    letterbox_affine,
+    letterbox_input,
+    transform_boxes,
+    warp_image,
+)
 from fsnet.formats.nocs import NocsFrame, NocsLayout
 
 STRIDE: int = 32
@@ -150,8 +157,7 @@ class NocsFrameDataset(Dataset):
         orig_hw = (int(color.shape[0]), int(color.shape[1]))
         gt_boxes, gt_labels = self.frame_boxes[index], self.frame_labels[index]
         if self.augment is None:
-            affine = letterbox_affine(orig_hw, self.image_size)
-            image = warp_image(color, affine, self.image_size)
+            tensor, affine = letterbox_input(color, self.image_size)
             boxes = transform_boxes(gt_boxes, affine)
             th, tw = self.image_size
             boxes[:, 0::2] = boxes[:, 0::2].clip(0.0, tw)
@@ -169,8 +175,9 @@ class NocsFrameDataset(Dataset):
                 mapped, mapped_labels = transform_boxes(gt_boxes, affine), gt_labels
             image = hsv_jitter(image, self.augment, rng)
             boxes, labels = clip_boxes(mapped, mapped_labels, self.image_size, self.augment, box_areas(mapped))
+            tensor = input_tensor(image)
         return {
-            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0),
+            "image": tensor,
             "boxes": torch.from_numpy(np.ascontiguousarray(boxes, dtype=np.float32).reshape(-1, 4)),
             "labels": torch.from_numpy(np.asarray(labels, dtype=np.int64).reshape(-1)),
             "frame_index": torch.tensor(index, dtype=torch.int64),

@@ -18,6 +18,7 @@ import os
 import random
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from fsnet.constants import NOCS_REAL_INTRINSICS
+from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
 from fsnet.data.components.augment import AugmentConfig, augment_batch
 from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
 from fsnet.formats.detections import Detection
@@ -63,6 +64,72 @@ SAMPLE_SPEC: dict[str, tuple[tuple[int | str, ...], torch.dtype]] = {
 }
 
 
+@dataclass(frozen=True)
+class ObjectQuery:
+    """What one object's point sample is made from: a 2D box and a class (a ground-truth instance's or a
+    detection's), its score, the detector's centre pixel and, where known, the instance's ground truth.
+
+    Attributes:
+        box: (y1, x1, y2, x2) pixels, y2 and x2 exclusive.
+        class_id: 1..6, the category the sample is processed as.
+        score: confidence (1 for ground-truth boxes).
+        centre: (row, col) pixel of the detector's most confident location, or None.
+        target: the instance's ground truth (labels and regression targets), or None.
+    """
+
+    box: tuple[int, int, int, int]
+    class_id: int
+    score: float = 1.0
+    centre: tuple[int, int] | None = None
+    target: ObjectTarget | None = None
+
+
+def evaluation_generator(seed: int, frame_index: int, slot: int) -> torch.Generator:
+    """The random generator of one evaluation sample, a function of ``(seed, frame index, slot)`` only.
+
+    ``slot`` is the object's position among the frame's objects (the ground-truth row, or the detection's
+    rank within its frame in file order). The test DataModule and :class:`fsnet.inference.PoseEstimator`
+    both draw from it, so a frame gives the same samples whichever of the two reads it, whatever else the
+    split holds.
+    """
+    state = np.random.SeedSequence([int(seed), int(frame_index), int(slot)]).generate_state(1, dtype=np.uint64)
+    return torch.Generator().manual_seed(int(state[0]) >> 1)
+
+
+def object_item(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, query: ObjectQuery,
+                cfg: PointConfig, frame_index: int, frame_name: str = "",
+                frame_gt: Mapping[str, np.ndarray] | None = None, jitter: bool = False,
+                generator: torch.Generator | None = None,
+                depth_scale: float = DEPTH_UNIT_M) -> dict[str, Any] | None:
+    """One dataset item: :func:`fsnet.data.components.points.make_object_sample` of the query, plus the
+    bookkeeping entries of :data:`SAMPLE_SPEC` and :data:`LIST_KEYS`; None when the sample is dropped.
+
+    Args:
+        depth: (H, W) depth map (``depth_scale`` metres per unit).
+        mask: (H, W) uint8 instance mask, or None (no labels).
+        K: (3, 3) intrinsics (pixels).
+        query: the object.
+        cfg: the stage's :class:`PointConfig`.
+        frame_index: index of the frame in its split (or the caller's frame counter).
+        frame_name: the frame's name (``test/scene_1/0000``), kept as ``sample["frame"]``.
+        frame_gt: the frame's ground truth for the metric (``sample["frame_gt"]``), or None.
+        jitter: training box jitter.
+        generator: the sample's random source (:func:`evaluation_generator` outside training).
+        depth_scale: metres per depth unit.
+    """
+    target = query.target
+    sample, _ = make_object_sample(depth, mask, K, query.box, query.class_id, cfg, target, query.centre,
+                                   jitter=jitter, generator=generator, depth_scale=depth_scale)
+    if sample is None:
+        return None
+    sample["frame_index"] = torch.tensor(frame_index, dtype=torch.int64)
+    sample["instance_id"] = torch.tensor(target.instance_id if target is not None else -1, dtype=torch.int64)
+    sample["score"] = torch.tensor(query.score, dtype=torch.float32)
+    sample["frame"] = frame_name
+    sample["frame_gt"] = frame_gt
+    return sample
+
+
 def resolve_intrinsics(layout: NocsLayout,
                        intrinsics: Mapping[str, float] | torch.Tensor | None) -> torch.Tensor:
     """(3, 3) float64 intrinsics: the given ones, else ``intrinsics`` of the dataset card, else NOCS-REAL.
@@ -94,8 +161,9 @@ class NocsObjectDataset(Dataset):
         frames: the frames to use (default: every frame of the split list).
         points: the stage's :class:`PointConfig` (or a mapping of its fields).
         train: training mode: jittered ground-truth boxes and draws from torch's global generator (seeded per
-            worker); otherwise every item draws from its own generator seeded by ``(seed, index)``, so
-            evaluation samples are the same in every run and with any number of workers.
+            worker); otherwise every item draws from its own generator (:func:`evaluation_generator` of
+            ``(seed, frame index, slot in the frame)``), so evaluation samples are the same in every run, with
+            any number of workers, and in :class:`fsnet.inference.PoseEstimator`.
         detections: test with these 2D detections instead of the ground-truth boxes. A detection gets the
             targets of the ground-truth instance of its class with the best 2D IoU >= ``match_iou`` (for
             losses and debugging); unmatched ones have ``has_target`` False.
@@ -131,6 +199,12 @@ class NocsObjectDataset(Dataset):
                                             or [np.zeros(0, np.int64)]).astype(np.int64)
         else:
             self._item_frame, self._item_row = self._match(self.detections, match_iou)
+        # Position of every item among its frame's items (stable, so in row / file order).
+        order = np.argsort(self._item_frame, kind="stable")
+        counts = np.bincount(self._item_frame, minlength=len(self.frames))
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self._item_slot = np.empty(len(order), dtype=np.int64)
+        self._item_slot[order] = np.arange(len(order)) - np.repeat(first, counts)
 
     # ------------------------------------------------------------------------------------------ index
     def _frame_gt(self, frame: NocsFrame) -> dict[str, np.ndarray]:
@@ -208,15 +282,21 @@ class NocsObjectDataset(Dataset):
                 self._cache.popitem(last=False)
         return images
 
-    def _generator(self, index: int) -> torch.Generator | None:
-        if self.train:
-            return None
-        return torch.Generator().manual_seed((self.seed * 1_000_003 + index) % (2**63 - 1))
+    def items_of_frame(self, frame_index: int) -> np.ndarray:
+        """(k,) int64 indices of the frame's items, in slot order (ground-truth rows or file order)."""
+        items = np.flatnonzero(self._item_frame == frame_index)
+        return items[np.argsort(self._item_slot[items], kind="stable")]
 
-    def __getitem__(self, index: int) -> dict[str, Any] | None:
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} objects")
-        index = index % len(self)
+    def frame_boxes(self, frame_index: int) -> np.ndarray:
+        """(G, 4) int64 ground-truth boxes ``[y1, x1, y2, x2]`` of a frame."""
+        return self._gt[frame_index]["bboxes"].copy()
+
+    def frame_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(depth (H, W) uint16 mm, mask (H, W) uint8)`` of a frame (through the frame cache)."""
+        return self._images(frame_index)
+
+    def object_query(self, index: int) -> ObjectQuery:
+        """What item ``index`` is made from: its box, class, score, centre pixel and matched ground truth."""
         f, row = int(self._item_frame[index]), int(self._item_row[index])
         gt = self._gt[f]
         target = None
@@ -224,22 +304,24 @@ class NocsObjectDataset(Dataset):
             target = ObjectTarget(int(gt["instance_ids"][row]), int(gt["class_ids"][row]), gt["R"][row],
                                   gt["T"][row], gt["size"][row], int(gt["handle_visibility"][row]))
         if self.detections is None:
-            box, class_id, score, centre_pixel = gt["bboxes"][row], int(gt["class_ids"][row]), 1.0, None
-        else:
-            det = self.detections[index]
-            box, class_id, score, centre_pixel = det.box, det.class_id, det.score, det.centre
-        depth, mask = self._images(f)
-        sample, _ = make_object_sample(depth, mask, self.K, box, class_id, self.cfg, target, centre_pixel,
-                                       jitter=self.train, generator=self._generator(index))
-        if sample is None:
+            return ObjectQuery(tuple(int(v) for v in gt["bboxes"][row]), int(gt["class_ids"][row]), 1.0, None,
+                               target)
+        det = self.detections[index]
+        return ObjectQuery(det.box, det.class_id, det.score, det.centre, target)
+
+    def _generator(self, index: int) -> torch.Generator | None:
+        if self.train:
             return None
-        sample["frame_index"] = torch.tensor(f, dtype=torch.int64)
-        instance = target.instance_id if target is not None else -1
-        sample["instance_id"] = torch.tensor(instance, dtype=torch.int64)
-        sample["score"] = torch.tensor(score, dtype=torch.float32)
-        sample["frame"] = self.frames[f].name
-        sample["frame_gt"] = self.frame_targets(f)
-        return sample
+        return evaluation_generator(self.seed, int(self._item_frame[index]), int(self._item_slot[index]))
+
+    def __getitem__(self, index: int) -> dict[str, Any] | None:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} objects")
+        index = index % len(self)
+        f = int(self._item_frame[index])
+        depth, mask = self._images(f)
+        return object_item(depth, mask, self.K, self.object_query(index), self.cfg, f, self.frames[f].name,
+                           self.frame_targets(f), jitter=self.train, generator=self._generator(index))
 
 
 # ---------------------------------------------------------------------------------------- batching
@@ -363,6 +445,6 @@ def seed_worker(worker_id: int) -> None:
 
 
 __all__ = [
-    "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset",
-    "collate_samples", "empty_batch", "resolve_intrinsics", "seed_worker",
+    "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset", "ObjectQuery",
+    "collate_samples", "empty_batch", "evaluation_generator", "object_item", "resolve_intrinsics", "seed_worker",
 ]
