@@ -1,5 +1,6 @@
-"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, and a
-tiny NOCS-layout dataset (``nocs_tiny``) built once per module with private copies."""
+"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, a tiny
+NOCS-layout dataset (``nocs_tiny``) built once per module with private copies, and a tiny synthetic dataset
+(``tiny_root``) generated once per session."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
@@ -62,4 +64,20 @@ def tiny_copy(tiny_nocs, tmp_path) -> Path:
     """A private copy of the tiny dataset that a test may break."""
     root = tmp_path / "NOCS"
     shutil.copytree(tiny_nocs[0], root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    """A tiny synthetic dataset (8 train / 4 test frames at 160x120, one instance per category), once per session."""
+    from fsnet.synth.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("synthetic") / "data"
+    cfg = compose_config("synth", [f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4",
+                                   "camera.width=160", "camera.height=120", "workers=1", "progress=false",
+                                   "models.train_per_category=1", "models.test_per_category=1"])
+    cfg = OmegaConf.to_container(cfg, resolve=False)
+    cfg.pop("hydra", None)
+    generate_dataset(OmegaConf.create(cfg))
+    GlobalHydra.instance().clear()
     return root

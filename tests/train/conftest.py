@@ -1,4 +1,4 @@
-"""A tiny synthetic dataset and the composed training config for fast CPU runs."""
+"""The composed training config for fast CPU runs on the tiny synthetic dataset (``tiny_root``, tests/conftest.py)."""
 
 from __future__ import annotations
 
@@ -9,21 +9,6 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from fsnet.utils.config import compose_config
-
-
-@pytest.fixture(scope="session")
-def tiny_root(tmp_path_factory) -> Path:
-    from fsnet.synth.generate import generate_dataset
-
-    root = tmp_path_factory.mktemp("synthetic") / "data"
-    cfg = compose_config("synth", [f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4",
-                                   "camera.width=160", "camera.height=120", "workers=1", "progress=false",
-                                   "models.train_per_category=1", "models.test_per_category=1"])
-    cfg = OmegaConf.to_container(cfg, resolve=False)
-    cfg.pop("hydra", None)
-    generate_dataset(OmegaConf.create(cfg))
-    GlobalHydra.instance().clear()
-    return root
 
 
 def tiny_overrides(root: Path, out: Path, *extra: str) -> list[str]:

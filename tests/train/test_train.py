@@ -197,3 +197,18 @@ def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
         tmp_path,
     )  # fmt: skip
     assert "val/boxes" in tags["images"]
+
+
+def test_testing_needs_a_checkpoint_and_a_bad_one_stops_before_anything_is_built(make_cfg, tmp_path, monkeypatch):
+    from fsnet.inference.checkpoint import CheckpointError
+
+    built = []
+    monkeypatch.setattr("fsnet.cli.train.ensure_data", lambda cfg: built.append("data"))
+    with pytest.raises(ValueError, match="train=false tests a trained model: give its checkpoint with ckpt_path"):
+        train(make_cfg("train=false"))
+    broken = tmp_path / "broken.ckpt"
+    broken.write_bytes(b"PK\x03\x04" + bytes(100))
+    for extra in (("train=false",), ()):  # testing it, or resuming from it
+        with pytest.raises(CheckpointError, match="broken.ckpt: not a readable checkpoint"):
+            train(make_cfg(*extra, f"ckpt_path={broken}"))
+    assert not built and not (tmp_path / "run").exists()

@@ -10,10 +10,8 @@ import torch
 from lightning.pytorch.utilities import rank_zero_only
 
 from fsnet.constants import CATEGORIES
-from fsnet.geometry.boxes import box_edges, make_rt, project_box
-
-TRUE_COLOUR = (255, 255, 255)
-PRED_COLOUR = (0, 160, 255)
+from fsnet.geometry.boxes import make_rt, project_box
+from fsnet.visualization.pose_drawing import PRED_COLOUR, TRUE_COLOUR, crop_around, draw_box
 
 
 def picture_writer(trainer: L.Trainer, pl_module: L.LightningModule, every_n_epochs: int):
@@ -28,29 +26,6 @@ def picture_writer(trainer: L.Trainer, pl_module: L.LightningModule, every_n_epo
         if experiment is not None and hasattr(experiment, "add_image"):
             return experiment, vis
     return None
-
-
-def draw_box(image: np.ndarray, corners_uv: np.ndarray, colour: tuple[int, int, int], thickness: int = 2) -> None:
-    """Draw the 12 edges of a projected box (8, 2) pixels onto an RGB uint8 image, in place."""
-    for a, b in box_edges().tolist():
-        pa, pb = corners_uv[a], corners_uv[b]
-        if np.isfinite(pa).all() and np.isfinite(pb).all():
-            cv2.line(image, tuple(int(v) for v in pa), tuple(int(v) for v in pb), colour, thickness, cv2.LINE_AA)
-
-
-def crop_around(image: np.ndarray, uv: np.ndarray, size: int = 256) -> np.ndarray:
-    """A square crop of ``size`` pixels around the projected box (resized so the box fits)."""
-    h, w = image.shape[:2]
-    finite = uv[np.isfinite(uv).all(axis=1)]
-    if len(finite) == 0:
-        return cv2.resize(image, (size, size))
-    (x0, y0), (x1, y1) = finite.min(axis=0), finite.max(axis=0)
-    cx, cy, half = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0, 32) * 0.65
-    xa, xb = int(max(0, cx - half)), int(min(w, cx + half))
-    ya, yb = int(max(0, cy - half)), int(min(h, cy + half))
-    if xb <= xa or yb <= ya:
-        return cv2.resize(image, (size, size))
-    return cv2.resize(image[ya:yb, xa:xb], (size, size))
 
 
 class PoseImageLogger(L.Callback):

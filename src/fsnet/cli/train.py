@@ -59,9 +59,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     import lightning as L
     from hydra.utils import instantiate
 
+    from fsnet.callbacks.checkpoint_description import CheckpointDescription
+    from fsnet.inference.checkpoint import describe_training_run
+
     test_ckpt = cfg.get("test_ckpt", "best")
     if test_ckpt not in TEST_CHECKPOINTS:  # before the training, not after it
         raise ValueError(f"test_ckpt: expected one of {TEST_CHECKPOINTS}, got {test_ckpt!r}")
+    check_checkpoint_argument(cfg)
     if cfg.get("retain_freed_memory", False):
         from fsnet.utils.allocator import retain_freed_memory
 
@@ -71,6 +75,9 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(cfg.data, _convert_="all")  # plain containers: checkpoints load weights_only
     model = instantiate(cfg.model, _convert_="all")
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    description = describe_training_run(OmegaConf.to_container(cfg.model, resolve=True), model, datamodule)
+    if description is not None:  # every checkpoint carries what inference needs (fsnet.inference.checkpoint)
+        callbacks.append(CheckpointDescription(description))
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     if cfg.train:
@@ -79,6 +86,21 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         trainer.test(model, datamodule=datamodule, ckpt_path=checkpoint_to_test(cfg, trainer), verbose=False)
         print("\n" + model.format_results("test"))
     return model.last_results
+
+
+def check_checkpoint_argument(cfg: DictConfig) -> None:
+    """Before anything is built: ``train=false`` needs ``ckpt_path`` (else the test would score random weights),
+    and a given checkpoint must be readable and of the kind the run trains (one clear error otherwise)."""
+    from hydra.utils import get_class
+
+    from fsnet.inference.checkpoint import check_training_checkpoint, module_kind
+
+    ckpt_path = cfg.get("ckpt_path")
+    if not cfg.train and cfg.test and not ckpt_path:
+        raise ValueError("train=false tests a trained model: give its checkpoint with ckpt_path=PATH (without one "
+                         "the test would score randomly initialised weights)")
+    if ckpt_path:
+        check_training_checkpoint(ckpt_path, module_kind(get_class(cfg.model._target_)))
 
 
 def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:

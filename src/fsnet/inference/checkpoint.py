@@ -1,0 +1,230 @@
+"""Self-describing checkpoints: what a checkpoint must carry to be used without its run folder, and reading
+one back with one clear error for everything that can be wrong with the file.
+
+Every checkpoint ``fsnet-train`` writes holds, next to Lightning's entries, under :data:`DESCRIPTION_KEY`::
+
+    {"format_version": 1,
+     "kind": "pose" | "detector",
+     "model": <the resolved model config, a plain dict with Hydra _target_ keys>,
+     "data": <what inference needs of the data settings>}
+
+``data`` of a pose checkpoint: ``test_points`` (the test :class:`fsnet.data.components.points.PointConfig`
+fields), ``intrinsics`` (``{fx, fy, cx, cy}`` when the run set them, else None) and ``seed`` (the evaluation
+sampling seed); of a detector checkpoint: ``image_size`` ([H, W] network input). The detector's
+post-processing thresholds are model settings (``conf_threshold``, ... in ``model``). Plain values only, so
+the file still loads with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+DESCRIPTION_KEY = "fsnet"
+"""Top-level checkpoint key of the description."""
+FORMAT_VERSION = 1
+"""Version of the description this fsnet writes and reads."""
+KINDS: tuple[str, ...] = ("pose", "detector")
+ZIP_MAGIC = b"PK\x03\x04"
+"""How a checkpoint file starts (torch.save writes a zip archive)."""
+ROLE_NAMES: dict[str, str] = {"pose": "the pose checkpoint", "detector": "the detector checkpoint"}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: unreadable, not a checkpoint, of an older format or of the wrong kind.
+    The message starts with the file's path and says what is wrong."""
+
+
+@dataclass(frozen=True)
+class CheckpointContents:
+    """A validated self-describing checkpoint.
+
+    Attributes:
+        path: the file.
+        kind: ``'pose'`` or ``'detector'``.
+        model: the resolved model config (``_target_`` keys; :func:`build_module` instantiates it).
+        data: the data settings of the description (see the module docstring).
+        state_dict: the LightningModule's weights.
+    """
+
+    path: Path
+    kind: str
+    model: dict[str, Any]
+    data: dict[str, Any]
+    state_dict: dict[str, torch.Tensor]
+
+
+def describe(kind: str, model: Mapping[str, Any], data: Mapping[str, Any]) -> dict[str, Any]:
+    """The description a checkpoint of ``kind`` carries under :data:`DESCRIPTION_KEY`.
+
+    Args:
+        kind: ``'pose'`` or ``'detector'``.
+        model: the resolved model config as plain containers (``_target_`` keys kept).
+        data: the data settings inference needs (plain values).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
+    return {"format_version": FORMAT_VERSION, "kind": kind, "model": dict(model), "data": dict(data)}
+
+
+def module_kind(module_class: type) -> str | None:
+    """``'pose'`` for FS-Net's LightningModule (and subclasses), ``'detector'`` for the detector's, else None."""
+    from fsnet.models.detector_module import DetectorModule
+    from fsnet.models.fsnet_module import FSNetModule
+
+    if issubclass(module_class, DetectorModule):
+        return "detector"
+    if issubclass(module_class, FSNetModule):
+        return "pose"
+    return None
+
+
+def describe_training_run(model_cfg: Mapping[str, Any], model: Any, datamodule: Any) -> dict[str, Any] | None:
+    """The description of the checkpoints a training run writes, from its instantiated module and DataModule;
+    None for a module that is neither FS-Net's nor the detector's.
+
+    Args:
+        model_cfg: the resolved ``cfg.model`` as plain containers.
+        model: the LightningModule.
+        datamodule: the run's DataModule (the pose test point settings, or the detector's input size).
+    """
+    kind = module_kind(type(model))
+    if kind == "detector":
+        return describe("detector", model_cfg, {"image_size": [int(v) for v in datamodule.image_size]})
+    if kind == "pose":
+        points = getattr(datamodule, "test_cfg", None)
+        return describe("pose", model_cfg, {
+            "test_points": None if points is None else dataclasses.asdict(points),
+            "intrinsics": getattr(datamodule, "intrinsics", None),
+            "seed": int(getattr(datamodule, "seed", 0)),
+        })
+    return None
+
+
+def _read(path: Path, map_location: Any) -> Any:
+    """``torch.load(weights_only=True)``, every failure turned into a :class:`CheckpointError` that never
+    repeats torch's advice to load with ``weights_only=False``."""
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    with path.open("rb") as f:
+        head = f.read(len(ZIP_MAGIC))
+    if head != ZIP_MAGIC:  # torch.save (and so Lightning) writes a zip archive
+        raise CheckpointError(f"{path}: not a readable checkpoint (no zip archive at its start: corrupted, or not "
+                              f"written by torch.save)")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights_only" in str(err) or "Unsupported global" in str(err):
+            raise CheckpointError(f"{path}: holds Python objects that a plain checkpoint never contains; not a "
+                                  f"checkpoint fsnet-train wrote (refusing to unpickle it)") from None
+        raise CheckpointError(f"{path}: corrupted or not a checkpoint (cannot unpickle it)") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
+        what = "truncated or corrupted" if isinstance(err, (EOFError, zipfile.BadZipFile)) or "Stream" in str(err) \
+            or "zip" in str(err).lower() else "unreadable"
+        raise CheckpointError(f"{path}: not a readable checkpoint ({what}: {type(err).__name__})") from None
+    except Exception as err:  # noqa: BLE001 - any other failure of torch.load means the same to the user
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__})") from None
+
+
+def _lightning_checkpoint(path: Path, content: Any) -> dict[str, Any]:
+    if not isinstance(content, dict) or not isinstance(content.get("state_dict"), Mapping):
+        raise CheckpointError(f"{path}: not a Lightning checkpoint (no 'state_dict'); expected a .ckpt file that "
+                              f"fsnet-train wrote")
+    return content
+
+
+def _description(path: Path, content: Mapping[str, Any]) -> dict[str, Any] | None:
+    description = content.get(DESCRIPTION_KEY)
+    if description is None:
+        return None
+    if not isinstance(description, Mapping):
+        raise CheckpointError(f"{path}: '{DESCRIPTION_KEY}' entry is not a description (got "
+                              f"{type(description).__name__})")
+    version = description.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: description format version {version!r}; this fsnet reads version "
+                              f"{FORMAT_VERSION}")
+    kind = description.get("kind")
+    if kind not in KINDS:
+        raise CheckpointError(f"{path}: unknown checkpoint kind {kind!r}; expected one of {KINDS}")
+    for key in ("model", "data"):
+        if not isinstance(description.get(key), Mapping):
+            raise CheckpointError(f"{path}: the description lacks its '{key}' settings")
+    return dict(description)
+
+
+def _check_kind(path: Path, kind: str, expected: str | None, role: str | None) -> None:
+    if expected is not None and kind != expected:
+        given = role or ROLE_NAMES[expected]
+        raise CheckpointError(f"{path}: is a {kind} checkpoint but was given as {given} (expected a {expected} "
+                              f"checkpoint)")
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None, role: str | None = None,
+                    map_location: Any = "cpu") -> CheckpointContents:
+    """Read and validate a self-describing checkpoint.
+
+    Args:
+        path: the ``.ckpt`` file.
+        kind: the kind the caller needs (``'pose'``, ``'detector'``) or None for either.
+        role: how the caller names the argument in errors (e.g. ``'--pose'``); default: "the pose checkpoint".
+        map_location: ``torch.load``'s.
+
+    Raises:
+        CheckpointError: the file is missing, corrupted or truncated, not a checkpoint, holds arbitrary Python
+            objects, lacks the description (written by an fsnet before self-describing checkpoints), has
+            another format version, or is of the other kind.
+    """
+    path = Path(path)
+    content = _lightning_checkpoint(path, _read(path, map_location))
+    description = _description(path, content)
+    if description is None:
+        raise CheckpointError(f"{path}: has no '{DESCRIPTION_KEY}' description: written by an fsnet older than "
+                              f"self-describing checkpoints (format version {FORMAT_VERSION}); test it with "
+                              f"fsnet-train train=false and the run's config, or train it again")
+    _check_kind(path, description["kind"], kind, role)
+    return CheckpointContents(path, description["kind"], dict(description["model"]), dict(description["data"]),
+                              dict(content["state_dict"]))
+
+
+def check_training_checkpoint(path: str | Path, kind: str | None) -> None:
+    """Validate the checkpoint ``fsnet-train`` resumes or tests (``ckpt_path``) before anything is built:
+    readable, a Lightning checkpoint and, where it is described, of the kind the run trains. A checkpoint
+    without a description (an older fsnet's) is accepted here, the run's config describes it.
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`, except for a missing description.
+    """
+    path = Path(path)
+    content = _lightning_checkpoint(path, _read(path, "cpu"))
+    description = _description(path, content)
+    if description is not None:
+        _check_kind(path, description["kind"], kind, "ckpt_path")
+
+
+def build_module(checkpoint: CheckpointContents) -> Any:
+    """The LightningModule the checkpoint describes, with its weights, in eval mode (on the CPU).
+
+    Raises:
+        CheckpointError: the model config does not instantiate, or the weights do not fit it.
+    """
+    from hydra.utils import instantiate
+
+    try:
+        module = instantiate(checkpoint.model, _convert_="all")
+    except Exception as err:  # noqa: BLE001 - the description is the file's, so is the error
+        raise CheckpointError(f"{checkpoint.path}: its model description does not build "
+                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+    try:
+        module.load_state_dict(checkpoint.state_dict)
+    except RuntimeError as err:
+        first = str(err).splitlines()[0] if str(err) else ""
+        raise CheckpointError(f"{checkpoint.path}: the weights do not fit the described network ({first})") from None
+    return module.eval()

@@ -1,0 +1,117 @@
+"""Self-describing checkpoints: what fsnet-train writes into them, and one clear error for every bad file."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import shutil
+import pytest
+import torch
+
+from fsnet.data.components.points import PointConfig
+from fsnet.inference.checkpoint import (
+    DESCRIPTION_KEY,
+    FORMAT_VERSION,
+    CheckpointError,
+    build_module,
+    check_training_checkpoint,
+    load_checkpoint,
+)
+from fsnet.models.detector_module import DetectorModule
+from fsnet.models.fsnet_module import FSNetModule
+
+
+def test_training_writes_the_description_and_it_loads_weights_only(pose_ckpt, detector_ckpt, tiny_root, tmp_path):
+    from hydra.utils import instantiate
+    from inference_runs import pose_config
+
+    pose = torch.load(pose_ckpt, weights_only=True)[DESCRIPTION_KEY]
+    assert pose["format_version"] == FORMAT_VERSION and pose["kind"] == "pose"
+    assert pose["model"]["_target_"] == "fsnet.models.fsnet_module.FSNetModule"
+    assert pose["model"]["net"]["encoder_widths"] == [16, 16, 32, 32, 64]  # conf/model/fsnet_tiny.yaml
+    expected = instantiate(pose_config(tiny_root, tmp_path).data, _convert_="all").test_cfg  # the run's settings
+    assert PointConfig.from_mapping(pose["data"]["test_points"]) == expected
+    assert pose["data"]["seed"] == 0 and pose["data"]["intrinsics"] is None
+    detector = torch.load(detector_ckpt, weights_only=True)[DESCRIPTION_KEY]
+    assert detector["kind"] == "detector" and detector["data"] == {"image_size": [96, 128]}
+    assert detector["model"]["max_detections"] == 5  # post-processing settings are the model's
+
+
+def test_modules_build_from_the_description_alone(pose_ckpt, detector_ckpt):
+    pose = build_module(load_checkpoint(pose_ckpt, "pose"))
+    assert isinstance(pose, FSNetModule) and not pose.training
+    saved = torch.load(pose_ckpt, weights_only=True)["state_dict"]
+    assert all(torch.equal(pose.state_dict()[k], v) for k, v in saved.items())
+    detector = build_module(load_checkpoint(detector_ckpt, "detector"))
+    assert isinstance(detector, DetectorModule) and detector.net.has_anchors
+
+
+class Thing:
+    """Any Python object a plain checkpoint does not hold."""
+
+
+def _raises(path, kind, what):
+    with pytest.raises(CheckpointError, match=re.escape(path.name)) as info:
+        load_checkpoint(path, kind)
+    message = str(info.value)
+    assert what in message and "weights_only" not in message, message
+    return message
+
+
+def test_every_bad_file_gives_one_error_naming_it(pose_ckpt, detector_ckpt, tmp_path):
+    _raises(detector_ckpt, "pose", "is a detector checkpoint but was given as the pose checkpoint")
+    _raises(pose_ckpt, "detector", "is a pose checkpoint but was given as the detector checkpoint")
+    truncated = tmp_path / "truncated.ckpt"
+    truncated.write_bytes(pose_ckpt.read_bytes()[:5000])
+    _raises(truncated, "pose", "not a readable checkpoint")
+    damaged = tmp_path / "damaged.ckpt"
+    damaged.write_bytes(bytes(64) + pose_ckpt.read_bytes()[64:])  # the zip's first header overwritten
+    _raises(damaged, "pose", "not a readable checkpoint")
+    noise = tmp_path / "noise.ckpt"
+    noise.write_bytes(torch.randint(0, 256, (4096,), dtype=torch.uint8).numpy().tobytes())
+    _raises(noise, "pose", noise.name)
+    _raises(tmp_path / "missing.ckpt", "pose", "no such checkpoint file")
+    old = tmp_path / "old.ckpt"
+    content = torch.load(pose_ckpt, weights_only=True)
+    del content[DESCRIPTION_KEY]
+    torch.save(content, old)
+    _raises(old, "pose", "written by an fsnet older than self-describing checkpoints")
+    newer = tmp_path / "newer.ckpt"
+    torch.save({**content, DESCRIPTION_KEY: {"format_version": 99, "kind": "pose", "model": {}, "data": {}}}, newer)
+    _raises(newer, "pose", "format version 99")
+    objects = tmp_path / "objects.ckpt"
+    torch.save({"state_dict": {}, "extra": Thing()}, objects)
+    _raises(objects, "pose", "holds Python objects")
+    plain = tmp_path / "plain.pt"
+    torch.save({"weights": torch.zeros(3)}, plain)
+    _raises(plain, "pose", "not a Lightning checkpoint")
+
+
+def test_training_checkpoint_check_accepts_old_files_but_not_broken_ones(pose_ckpt, detector_ckpt, tmp_path):
+    old = tmp_path / "old.ckpt"
+    content = torch.load(pose_ckpt, weights_only=True)
+    del content[DESCRIPTION_KEY]
+    torch.save(content, old)
+    check_training_checkpoint(old, "pose")  # resuming a run of an older fsnet stays possible
+    check_training_checkpoint(pose_ckpt, "pose")
+    with pytest.raises(CheckpointError, match="is a detector checkpoint but was given as ckpt_path"):
+        check_training_checkpoint(detector_ckpt, "pose")
+    broken = tmp_path / "broken.ckpt"
+    shutil.copy(pose_ckpt, broken)
+    broken.write_bytes(broken.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="broken.ckpt"):
+        check_training_checkpoint(broken, "pose")
+
+
+def test_description_holds_plain_values_only(pose_ckpt):
+    description = torch.load(pose_ckpt, weights_only=True)[DESCRIPTION_KEY]
+
+    def plain(value):
+        if isinstance(value, dict):
+            return all(isinstance(k, str) and plain(v) for k, v in value.items())
+        if isinstance(value, (list, tuple)):
+            return all(plain(v) for v in value)
+        return value is None or isinstance(value, (str, int, float, bool))
+
+    assert plain(description)
+    assert dataclasses.is_dataclass(PointConfig)  # the test settings round-trip through asdict
