@@ -9,6 +9,7 @@ Pixel conventions: ``depth_to_points`` returns pixel indices as (row, col) (arra
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -181,3 +182,83 @@ def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
             f"K {tuple(K.shape)} does not broadcast with points {tuple(points.shape)}"
         ) from None
     return p[..., :2] / p[..., 2:3]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera: focal lengths and principal point in pixels, and optionally the image size.
+
+    Attributes:
+        fx, fy: focal lengths (pixels, > 0).
+        cx, cy: principal point (pixels; cx along columns, cy along rows).
+        width, height: image size in pixels, or None when unknown.
+
+    Example:
+        >>> cam = Camera(500.0, 500.0, 320.0, 240.0, width=640, height=480)
+        >>> cam.matrix().tolist()
+        [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
+        >>> Camera.from_matrix(cam.matrix()) == Camera(500.0, 500.0, 320.0, 240.0)
+        True
+        >>> Camera.nocs_real().width
+        640
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(value):
+                raise ValueError(f"camera: {name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not (self.fx > 0 and self.fy > 0):
+            raise ValueError(f"camera: focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or int(value) != value or int(value) < 1:
+                raise ValueError(f"camera: {name} must be a positive integer or None, got {value!r}")
+            object.__setattr__(self, name, int(value))
+
+    @classmethod
+    def from_mapping(cls, params: Mapping[str, float]) -> Camera:
+        """From a mapping with fx, fy, cx, cy (and optionally width, height), e.g. ``NOCS_REAL_INTRINSICS``."""
+        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in params]
+        if missing:
+            raise ValueError(f"camera: missing keys {missing}; got keys {sorted(params)}")
+        return cls(params["fx"], params["fy"], params["cx"], params["cy"], params.get("width"),
+                   params.get("height"))
+
+    @classmethod
+    def from_matrix(cls, K: ArrayLike, width: int | None = None, height: int | None = None) -> Camera:
+        """From a (3, 3) intrinsics matrix (numpy or torch; no skew)."""
+        K = torch.as_tensor(np.asarray(K, dtype=np.float64) if not isinstance(K, torch.Tensor) else K)
+        if K.shape != (3, 3):
+            raise ValueError(f"camera: expected a (3, 3) intrinsics matrix, got shape {tuple(K.shape)}")
+        K = check_intrinsics(K.to(torch.float64))
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
+
+    @classmethod
+    def nocs_real(cls) -> Camera:
+        """The NOCS-REAL camera (640x480), from ``fsnet.constants``."""
+        return cls.from_mapping(NOCS_REAL_INTRINSICS)
+
+    def matrix(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        """(3, 3) intrinsics matrix."""
+        return intrinsics_matrix(self.fx, self.fy, self.cx, self.cy, dtype=dtype)
+
+    def to_dict(self) -> dict[str, float | int]:
+        """``{fx, fy, cx, cy[, width, height]}`` (plain JSON values)."""
+        out: dict[str, float | int] = {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
+        if self.width is not None:
+            out["width"] = self.width
+        if self.height is not None:
+            out["height"] = self.height
+        return out
