@@ -330,3 +330,15 @@ def format_table(table: Mapping[str, Mapping[str, float]]) -> str:
                         for k in keys)
         lines.append(f"{name:<8}" + cells)
     return "\n".join(lines)
+
+
+def format_tables(tables: Mapping[str, Mapping[str, Mapping[str, float]]], split: str, boxes: str) -> str:
+    """Headline tables of several IoU modes as ``fsnet-train`` and ``fsnet-eval`` print them.
+
+    Args:
+        tables: ``{iou mode: headline table}``.
+        split: the split evaluated (``test``).
+        boxes: where the 2D boxes came from (``ground-truth``, ``detector``).
+    """
+    return "\n\n".join(f"{split} split, {boxes} boxes, IoU mode {mode} (AP in percent)\n{format_table(table)}"
+                       for mode, table in tables.items())

@@ -138,7 +138,7 @@ class DetectorModule(L.LightningModule):
                    for b, c in zip(batch["gt_boxes"], batch["gt_labels"], strict=True)]
         self.metrics[stage].update([{k: p[k] for k in ("boxes", "scores", "labels")} for p in preds], targets)
         if stage == "test":
-            self._detections.extend(self._handover(batch, preds))
+            self._detections.extend(self.handover(batch, preds))
         if stage == "val" and batch_idx == 0:
             k = self.hparams.vis_images
             targets_in = batch["targets"].detach().cpu()
@@ -149,7 +149,7 @@ class DetectorModule(L.LightningModule):
                 "gt": [targets_in[targets_in[:, 0] == i, 1:] for i in range(min(k, len(preds)))],
             }
 
-    def _handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:
+    def handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:
         """The batch's detections with a score >= ``detections_min_score`` as :class:`Detection` records."""
         out = []
         for name, p, (h, w) in zip(batch["frame"], preds, batch["orig_size"].tolist(), strict=True):
@@ -161,7 +161,7 @@ class DetectorModule(L.LightningModule):
     def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> list[dict[str, Any]]:
         """``trainer.predict``: the batch's detections (score >= ``detections_min_score``) as the JSON objects
         of a detections file (``Detection.to_json``; plain dicts, which Lightning's output handling accepts)."""
-        return [d.to_json() for d in self._handover(batch, self.predict_frames(batch))]
+        return [d.to_json() for d in self.handover(batch, self.predict_frames(batch))]
 
     def _eval_epoch_end(self, stage: str) -> dict[str, Any]:
         result = self.metrics[stage].compute()

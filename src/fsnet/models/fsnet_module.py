@@ -13,7 +13,7 @@ import torch.distributed as dist
 from torch import nn
 
 from fsnet.geometry.boxes import make_rt
-from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_table, headline
+from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_tables, headline
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.prediction import predict_pose
 
@@ -89,7 +89,7 @@ class FSNetModule(L.LightningModule):
         _, outputs = self._step(batch, stage)
         if outputs is None:
             return
-        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method)
+        pose = self.poses(outputs, batch)
         rt = make_rt(pose["R"], pose["T"]).cpu().numpy()
         size = pose["size"].cpu().numpy()
         frames = self._frames[stage]
@@ -147,8 +147,7 @@ class FSNetModule(L.LightningModule):
             return f"(no {stage} results)"
         boxes = "ground-truth" if stage != "test" or getattr(getattr(self.trainer, "datamodule", None),
                                                                 "test_boxes", "gt") == "gt" else "detector"
-        return "\n\n".join(f"{stage} split, {boxes} boxes, IoU mode {mode} (AP in percent)\n{format_table(table)}"
-                           for mode, table in results.items())
+        return format_tables(results, stage, boxes)
 
     def _with_all_frames(self, frames: dict[int, dict[str, Any]], stage: str) -> dict[int, dict[str, Any]]:
         """Add the frames none of whose objects produced a sample: their ground truth still counts."""
@@ -186,6 +185,28 @@ class FSNetModule(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self._eval_epoch_end("test")
+
+    # ----------------------------------------------------------------------------------- prediction
+    def poses(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """``R (B, 3, 3)``, ``T (B, 3)`` metres and ``size (B, 3)`` metres from a batch's network outputs: the
+        one rule that testing, ``predict_step`` and :class:`fsnet.inference.PoseEstimator` share."""
+        return predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method)
+
+    def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Any]:
+        """``trainer.predict``: the poses of a batch's objects.
+
+        Returns:
+            ``frame`` list[str], ``frame_index (B,)``, ``class_id (B,)`` 1..6, ``score (B,)``, ``box (B, 4)``
+            ``[y1, x1, y2, x2]`` pixels, ``R (B, 3, 3)``, ``T (B, 3)`` m, ``size (B, 3)`` m, ``RT (B, 4, 4)``
+            ``[R | T]``.
+        """
+        out = {"frame": list(batch["frame"]), "frame_index": batch["frame_index"], "class_id": batch["category"] + 1,
+               "score": batch["score"], "box": batch["box"]}
+        if len(batch["category"]) == 0:
+            return {**out, "R": batch["R"], "T": batch["T"], "size": batch["size"],
+                    "RT": make_rt(batch["R"], batch["T"])}
+        pose = self.poses(self(batch), batch)
+        return {**out, **pose, "RT": make_rt(pose["R"], pose["T"])}
 
     # ----------------------------------------------------------------------------------- optimiser
     def configure_optimizers(self) -> dict[str, Any]:
