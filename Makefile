@@ -34,8 +34,8 @@ demo: install
 	$(VENV)/bin/fsnet-data check $(DEMO_DATA) --no-progress | tail -n 4
 	$(VENV)/bin/fsnet-train +experiment=detector_tiny +schedule=detector_demo_cpu data.root=$(DEMO_DATA) \
 		hydra.run.dir=$(DEMO_LOGS)/detector_tiny
-	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA) hydra.run.dir=$(DEMO_LOGS)/med5
-	$(VENV)/bin/fsnet-train +experiment=med5 +schedule=demo_cpu data.root=$(DEMO_DATA) train=false \
+	$(VENV)/bin/fsnet-train +experiment=med5 model=fsnet_cpu +schedule=demo_cpu data.root=$(DEMO_DATA) hydra.run.dir=$(DEMO_LOGS)/med5
+	$(VENV)/bin/fsnet-train +experiment=med5 model=fsnet_cpu +schedule=demo_cpu data.root=$(DEMO_DATA) train=false \
 		ckpt_path=$(DEMO_LOGS)/med5/checkpoints/last.ckpt data.test_boxes=detections \
 		data.detections=$(DEMO_LOGS)/detector_tiny/detections_test.json hydra.run.dir=$(DEMO_LOGS)/med5_on_detections
 

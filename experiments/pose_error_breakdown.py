@@ -14,7 +14,8 @@ class is about the square of such a fraction (precision and recall both stay nea
 Usage::
 
     python experiments/pose_error_breakdown.py CKPT [hydra overrides of the run, e.g. +experiment=med5
-        +schedule=large_cpu] [--max-batches N] [--stage val data.val_split=train] [--iou-oracle]
+        model=fsnet_cpu_large data=synthetic_large +schedule=large_cpu] [--max-batches N] [--stage val]
+        [--iou-oracle]
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
+from fsnet.cli.train import datamodule_config
 from fsnet.constants import CATEGORIES, is_symmetric
 from fsnet.geometry.boxes import make_rt
 from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
@@ -69,14 +71,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("overrides", nargs="*", help="the run's Hydra overrides (model size, points, data root)")
     parser.add_argument("--max-batches", type=int, default=None)
     parser.add_argument("--stage", choices=("test", "val"), default="test",
-                        help="val with data.val_split=train: frames of the training list (fitting vs generalising)")
+                        help="val: the held-out training scenes (training instances: fitting vs generalising)")
     parser.add_argument("--iou-oracle", action="store_true", help="also the IoU table with true parts substituted")
     args = parser.parse_args(argv)
     cfg = compose_config("train", [*args.overrides, "data.num_workers=0", "data.persistent_workers=false"])
     model = instantiate(cfg.model, _convert_="all")
     model.load_state_dict(torch.load(args.checkpoint, map_location="cpu", weights_only=True)["state_dict"])
     model.eval()
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     datamodule.setup("test" if args.stage == "test" else "fit")
     rows, oracle = [], []
     with torch.no_grad():

@@ -8,10 +8,10 @@ import pickle
 import cv2
 import numpy as np
 import pytest
-from nocs_tiny import H, W
 
 from fsnet.cli.data import main
 from fsnet.utils.safe_pickle import safe_load
+from nocs_tiny import H, W
 
 FRAME = "Real/train/scene_1/0000"
 

@@ -13,6 +13,7 @@ from hydra.utils import instantiate
 from torch.utils.data import DataLoader
 
 from fsnet.cli.data import main as data_main
+from fsnet.cli.train import datamodule_config
 from fsnet.data.components.augment import AugmentConfig
 from fsnet.data.components.nocs_objects import (
     SAMPLE_SPEC,
@@ -21,7 +22,8 @@ from fsnet.data.components.nocs_objects import (
     collate_samples,
 )
 from fsnet.data.components.points import pixel_point
-from fsnet.data.nocs_datamodule import NocsDataModule, evenly_spaced, train_frame_subset
+from fsnet.data.components.splits import evenly_spaced, train_frame_subset
+from fsnet.data.nocs_datamodule import NocsDataModule
 from fsnet.formats.detections import Detection, load_detections, save_detections
 from fsnet.utils.config import CONFIG_DIR
 from nocs_tiny import FRAMES
@@ -31,7 +33,7 @@ POINTS = {"min_object_points": 5, "n_points": 128}
 
 def module(root, **kw) -> NocsDataModule:
     args = dict(batch_size=2, num_workers=0, train_points=POINTS, test_points={"n_points": 128},
-                drop_last=False)
+                drop_last=False, val_split="test", val_frames=1)
     args.update(kw)
     return NocsDataModule(root, **args)
 
@@ -161,14 +163,18 @@ def test_train_fraction_is_a_deterministic_nested_subset(tiny_nocs):
     assert dm.train_set.frames[0].name == module(root, train_fraction=0.5).split_frames()["train"][0].name
 
 
-def test_validation_frames_come_from_the_test_split_or_are_held_out(tiny_nocs):
+def test_validation_holds_out_a_training_scene_or_watches_the_test_split(tiny_nocs):
     root, _ = tiny_nocs
     assert evenly_spaced(10, 3).tolist() == [0, 3, 6] and evenly_spaced(3, None).tolist() == [0, 1, 2]
-    split = module(root).split_frames()
-    assert [f.name for f in split["val"]] == ["test/scene_1/0000"] and len(split["train"]) == 2
-    split = module(root, val_split="train", val_frames=1).split_frames()
+    split = module(root, val_split="train").split_frames()  # the default: whole training scenes held out
     assert [f.name for f in split["val"]] == ["train/scene_1/0000"]
     assert [f.name for f in split["train"]] == ["train/scene_2/0000"]
+    with pytest.warns(UserWarning, match="TEST split"):
+        split = module(root, val_split="test").split_frames()
+    assert [f.name for f in split["val"]] == ["test/scene_1/0000"] and len(split["train"]) == 2
+    assert NocsDataModule(root).val_split == "train"
+    with pytest.raises(ValueError, match="val_frames=2: .* leaves none to train on"):
+        module(root, val_split="train", val_frames=2).split_frames()
     with pytest.raises(ValueError, match="val_split"):
         module(root, val_split="holdout")
 
@@ -278,9 +284,11 @@ def test_hydra_configs_compose_and_instantiate(tiny_nocs, monkeypatch):
         assert synth.data.root == "data/synthetic"
         real = compose(config_name=None, overrides=["+data=nocs", "+paths=default", "data.num_workers=0",
                                                     "data.train_points.min_object_points=5",
-                                                    "data.train_points.cut=slab", "data.batch_size=4"])
+                                                    "data.train_points.cut=slab", "data.batch_size=4",
+                                                    "data.val_frames=1", "data.drop_last=false"])
         assert real.data.root == str(root) and real.data.test_points.cut == "slab"
-        dm = instantiate(real.data)
+        assert synth.data.generate.preset == "demo" and real.data.generate is None
+        dm = instantiate(datamodule_config(real))
     assert isinstance(dm, NocsDataModule) and dm.train_cfg.cut == "slab" and dm.test_cfg.max_widen == 3
     assert dm.train_cfg.slab_radius_mm == {"default": 300.0, "bottle": 400.0}
     assert dm.test_cfg.slab_radius_mm == {"default": 400.0} and dm.test_cfg.centre[0] == "detection"

@@ -11,6 +11,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from fsnet.cli.train import datamodule_config
 from fsnet.constants import MASK_BACKGROUND
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.letterbox import FILL_VALUE, letterbox_affine, warp_image
@@ -171,7 +172,8 @@ def test_bad_dataset_arguments(tiny_nocs):
 
 def test_datamodule_setup_and_one_batch_of_each_loader(tiny_nocs):
     root, _ = tiny_nocs
-    dm = NocsFrameDataModule(root, image_size=[64, 96], batch_size=2, num_workers=0, val_frames=1)
+    dm = NocsFrameDataModule(root, image_size=[64, 96], batch_size=2, num_workers=0, val_split="test",
+                             val_frames=1)
     dm.setup()
     assert isinstance(dm.layout, NocsLayout) and dm.image_size == (64, 96)
     assert len(dm.train_set) == 2 and dm.train_set.augment == ImageAugmentConfig()
@@ -195,7 +197,8 @@ def test_datamodule_splits_fraction_and_no_augment(tiny_nocs):
     assert [f.name for f in dm.val_set.frames] == ["train/scene_1/0000"]
     assert [f.name for f in dm.train_set.frames] == ["train/scene_2/0000"]  # held out of training
     assert dm.train_set.augment is None and dm.test_set is None
-    half = NocsFrameDataModule(root, image_size=(64, 96), num_workers=0, train_fraction=0.5, subset_seed=3)
+    half = NocsFrameDataModule(root, image_size=(64, 96), num_workers=0, train_fraction=0.5, subset_seed=3,
+                               val_frames=1)
     half.setup("fit")
     assert len(half.train_set) == 1
     with pytest.raises(ValueError, match="val_split"):
@@ -236,11 +239,12 @@ def test_frames_yaml_lists_every_argument_and_instantiates(tiny_nocs, monkeypatc
         cfg = compose(config_name=None, overrides=["+data=frames", "+paths=default"])
         assert cfg.data.root == "data/synthetic"
         params = set(inspect.signature(NocsFrameDataModule.__init__).parameters) - {"self"}
-        assert set(cfg.data) - {"_target_"} == params
+        assert set(cfg.data) - {"_target_", "generate"} == params  # generate: fsnet-train's, not the module's
         assert OmegaConf.to_container(cfg.data.augment) == ImageAugmentConfig().to_dict()
         cfg = compose(config_name=None, overrides=["+data=frames", "+paths=default", f"data.root={root}",
-                                                   "data.num_workers=0", "data.image_size=[64,96]"])
-        dm = instantiate(cfg.data)
+                                                   "data.num_workers=0", "data.image_size=[64,96]",
+                                                   "data.val_split=test", "data.val_frames=1"])
+        dm = instantiate(datamodule_config(cfg))
     assert isinstance(dm, NocsFrameDataModule) and dm.image_size == (64, 96)
     assert dm.augment_cfg == ImageAugmentConfig()
     dm.setup("validate")

@@ -8,7 +8,7 @@ import pytest
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from fsnet.utils.config import compose_config
+from fsnet.utils.config import compose_app_config, compose_config
 
 
 @pytest.fixture(scope="session")
@@ -16,12 +16,10 @@ def tiny_root(tmp_path_factory) -> Path:
     from fsnet.synth.generate import generate_dataset
 
     root = tmp_path_factory.mktemp("synthetic") / "data"
-    cfg = compose_config("synth", [f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4",
-                                   "camera.width=160", "camera.height=120", "workers=1", "progress=false",
-                                   "models.train_per_category=1", "models.test_per_category=1"])
-    cfg = OmegaConf.to_container(cfg, resolve=False)
-    cfg.pop("hydra", None)
-    generate_dataset(OmegaConf.create(cfg))
+    generate_dataset(compose_app_config("synth", [
+        f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4", "camera.width=160",
+        "camera.height=120", "workers=1", "progress=false", "models.train_per_category=1",
+        "models.test_per_category=1"]))
     GlobalHydra.instance().clear()
     return root
 

@@ -8,7 +8,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from fsnet.cli.train import train
+from fsnet.cli.train import datamodule_config, train
 from fsnet.formats.detections import load_detections, parse_detections
 from fsnet.utils.config import compose_config
 
@@ -44,7 +44,7 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
     GlobalHydra.instance().clear()
     model = instantiate(cfg.model, _convert_="all")
     model.load_state_dict(torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"])
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     predicted = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False).predict(model, datamodule)
     key = lambda d: (d.frame, -d.score, d.box)  # noqa: E731
     assert sorted(parse_detections([d for batch in predicted for d in batch]), key=key) == sorted(detections, key=key)

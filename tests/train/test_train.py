@@ -11,7 +11,7 @@ import torch
 from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
-from fsnet.cli.train import train
+from fsnet.cli.train import datamodule_config, train
 from fsnet.utils.config import CONFIG_DIR, compose_config
 
 DETECTOR_EXPERIMENTS = ("detector", "detector_tiny")  # composed and run in test_detector.py
@@ -29,7 +29,7 @@ def test_every_ablation_has_an_experiment():
 def test_experiment_composes_instantiates_and_sets_the_switches(make_cfg, name):
     cfg = make_cfg(f"+experiment={name}")
     model = instantiate(cfg.model, _convert_="all")
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     if name in ABLATION:
         gc3d, deform, opr, dr = ABLATION[name]
         assert model.net.encoder_kind == ("3dgc" if gc3d else "pointnet")
@@ -59,7 +59,7 @@ def _weights_after(cfg) -> dict[str, torch.Tensor]:
     import lightning as L
 
     L.seed_everything(cfg.seed, workers=True)
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     model = instantiate(cfg.model, _convert_="all")
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=False)
@@ -175,13 +175,13 @@ def test_train_generates_missing_synthetic_data_and_says_so(tmp_path: Path):
     root = tmp_path / "generated"
     items = ("train_frames=4", "test_frames=2", "frames_per_scene=2", "camera.width=160", "camera.height=120",
              "workers=1", "models.train_per_category=1", "models.test_per_category=1")
-    synth = "synth_overrides=[" + ",".join(f"'{item}'" for item in items) + "]"
+    synth = "data.generate.overrides=[" + ",".join(f"'{item}'" for item in items) + "]"
     proc = subprocess.run([str(bin_dir / "fsnet-train"), f"data.root={root}", synth, "model=fsnet_tiny",
                            "debug=fdr", "data.num_workers=0", "data.batch_size=2", "data.train_points.n_points=128",
                            "data.train_points.min_object_points=5", f"paths.log_dir={tmp_path / 'logs'}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "is missing; generating the synthetic default" in proc.stderr
+    assert f"{root}: generating the synthetic default" in proc.stderr
     assert (root / "dataset_card.json").exists() and (root / "Real" / "train_list.txt").exists()
     assert "IoU mode exact" in proc.stdout
 

@@ -297,15 +297,14 @@ def run_samples(root: str | Path, out_dir: str | Path, n: int = 6, seed: int = 0
     import torch
 
     from fsnet.data.components.augment import AugmentConfig, augment_batch
-    from fsnet.data.components.nocs_objects import collate_samples
+    from fsnet.data.components.nocs_objects import NocsObjectDataset, collate_samples
     from fsnet.data.nocs_datamodule import NocsDataModule
 
     if n < 1:
         raise ValueError(f"--n: expected >= 1, got {n}")
     torch.manual_seed(seed)
-    dm = NocsDataModule(root, num_workers=0)
-    dm.setup("fit")
-    ds = dm.train_set
+    dm = NocsDataModule(root, num_workers=0)  # for its training settings; every training frame is drawn from
+    ds = NocsObjectDataset(dm.layout, "train", points=dm.train_cfg, train=True, intrinsics=dm.intrinsics)
     if len(ds) == 0:
         raise ValueError(f"{root}: the training split has no objects")
     order = torch.randperm(len(ds)).tolist()

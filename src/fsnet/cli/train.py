@@ -20,6 +20,7 @@ import os
 # anything else) on the same cores a training step becomes ~10x slower; passive waiting costs ~5 % when idle.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -27,28 +28,64 @@ from typing import Any  # noqa: E402
 import hydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from fsnet.utils.config import CONFIG_DIR, compose_config  # noqa: E402
+from fsnet.utils.config import CONFIG_DIR, compose_app_config  # noqa: E402
+
+
+def dataset_markers() -> tuple[str, ...]:
+    """What makes a folder a dataset fsnet reads: the NOCS layout's frame folder."""
+    from fsnet.formats.nocs import SUBSET_DIR
+
+    return (SUBSET_DIR,)
+
+
+def dataset_card(root: Path) -> dict[str, Any] | None:
+    """The folder's dataset card (written by fsnet-synth), or None; an unreadable one is the reader's to report."""
+    from fsnet.formats.nocs.layout import DATASET_CARD
+
+    try:
+        return json.loads((root / DATASET_CARD).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def ensure_data(cfg: DictConfig) -> None:
-    """Generate the synthetic default dataset at ``data.root`` when it is missing and allowed."""
-    from fsnet.formats.nocs import SUBSET_DIR
+    """Make sure ``data.root`` holds a dataset before anything is built.
 
+    Generation happens only for data configs that say how to generate their dataset (``data.generate``: the
+    synthetic defaults), and only into an absent or empty folder, or to complete a generation that was
+    interrupted (the dataset card says ``complete: false``; generation is deterministic and resumes). Any other
+    missing dataset is an error naming the path, so a typo in ``data.root`` is never filled with synthetic data.
+    """
     root = Path(cfg.data.root)
-    if (root / SUBSET_DIR).is_dir():
-        return
-    if not cfg.generate_data:
-        raise FileNotFoundError(f"{root}: no NOCS-layout dataset here (expected {root / SUBSET_DIR}); "
-                                "point data.root at one, or set generate_data=true to generate the default")
+    generate = cfg.data.get("generate")
+    card = dataset_card(root)
+    markers = dataset_markers()
+    present = any((root / marker).exists() for marker in markers)
+    resume = card is not None and card.get("complete") is False
+    if present and not (resume and generate is not None):
+        return  # the reader checks the rest (an incomplete real dataset is its to refuse)
+    if generate is None:
+        raise FileNotFoundError(f"data.root={root}: no dataset there (expected {root / markers[0]}/...); "
+                                "check the path")
+    if not resume and root.exists() and any(root.iterdir()):
+        raise FileExistsError(f"data.root={root}: the folder is not empty but holds no dataset; fsnet-train "
+                              "generates the synthetic default only into an absent or empty folder: empty it or "
+                              "point data.root elsewhere")
     from fsnet.synth.generate import generate_dataset
 
-    print(f"fsnet-train: {root} is missing; generating the synthetic default (preset {cfg.synth_preset})",
+    what = "completing the interrupted generation of" if resume else "generating"
+    print(f"fsnet-train: {root}: {what} the synthetic default (fsnet-synth +preset={generate.preset})",
           file=sys.stderr)
-    synth = compose_config("synth", [f"+preset={cfg.synth_preset}", f"root={root}",
-                                     *cfg.get("synth_overrides", [])])
-    synth = OmegaConf.to_container(synth, resolve=False)
-    synth.pop("hydra", None)
-    generate_dataset(OmegaConf.create(synth))
+    generate_dataset(compose_app_config("synth", [f"+preset={generate.preset}", f"root={root}",
+                                                  f"resume={str(resume).lower()}", *generate.get("overrides", [])]))
+
+
+def datamodule_config(cfg: DictConfig) -> dict[str, Any]:
+    """``cfg.data`` as the DataModule's keyword arguments: plain containers (checkpoints load weights_only),
+    without the generation settings, which are fsnet-train's."""
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    data.pop("generate", None)
+    return data
 
 
 TEST_CHECKPOINTS = ("best", "last")
@@ -68,7 +105,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         retain_freed_memory()
     L.seed_everything(cfg.seed, workers=True)
     ensure_data(cfg)
-    datamodule = instantiate(cfg.data, _convert_="all")  # plain containers: checkpoints load weights_only
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     model = instantiate(cfg.model, _convert_="all")
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]

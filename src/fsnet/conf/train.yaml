@@ -19,7 +19,4 @@ train: true
 test: true                  # evaluate on the test split after training (the weights test_ckpt names)
 test_ckpt: best             # best: the best checkpoint by the monitored metric (else the final weights); last: the final weights
 ckpt_path: null             # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
-generate_data: true         # generate the synthetic default with fsnet-synth's config when data.root is missing
-synth_preset: demo          # preset of conf/preset/ used for that generation
 retain_freed_memory: true   # glibc malloc keeps freed memory: large tensors stop page-faulting (fsnet.utils.allocator)
-synth_overrides: []         # further fsnet-synth overrides for it, e.g. [train_frames=100, workers=2]

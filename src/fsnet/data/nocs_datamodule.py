@@ -2,16 +2,10 @@
 
 Splits:
 
-- train: the frames of ``Real/train_list.txt``; ``train_fraction`` keeps a deterministic subset of the
-  training IMAGES (a fixed permutation drawn from ``subset_seed``; a smaller fraction gives a subset of a
-  larger one), as in the paper's data-efficiency study.
-- val: by default ``val_frames`` frames of the TEST split, evenly spaced along ``test_list.txt`` so that
-  every scene is represented and the choice is the same in every run. It is meant for watching training
-  (losses, a quick mAP), not for tuning on the test set; ``val_split: train`` takes the evenly spaced
-  frames from the training list instead and removes them from training (before ``train_fraction``).
-  ``val_frames: null`` takes the whole split.
-- test: every test frame, with the ground-truth boxes (``test_boxes: gt``) or the 2D detections of a JSON
-  file (``test_boxes: detections``, see :mod:`fsnet.formats.detections`).
+- train / val / test frames: :mod:`fsnet.data.components.splits` (validation = whole training scenes held out
+  of training, by default).
+- test objects: every test frame with the ground-truth boxes (``test_boxes: gt``) or the 2D detections of a
+  JSON file (``test_boxes: detections``, see :mod:`fsnet.formats.detections`).
 
 Batches are dicts (see :func:`fsnet.data.components.nocs_objects.collate_samples`); dropped samples are
 counted in ``batch["dropped"]``. Training batches are augmented in the collate function, inside the
@@ -20,8 +14,7 @@ workers (see :mod:`fsnet.data.components.augment` for why).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -38,8 +31,10 @@ from fsnet.data.components.nocs_objects import (
     seed_worker,
 )
 from fsnet.data.components.points import PointConfig
+from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
 from fsnet.formats.detections import load_detections
 from fsnet.formats.nocs import NocsFrame, NocsLayout
+from fsnet.utils.config import to_plain
 
 TRAIN_POINT_DEFAULTS: dict[str, Any] = {}
 """Training uses the :class:`PointConfig` defaults (reference values)."""
@@ -55,64 +50,7 @@ TEST_POINT_DEFAULTS: dict[str, Any] = {
 box centre, else the median of the box points), never dropped for lack of object points (a detector does
 not know the mask), no jitter."""
 
-VAL_SPLITS: tuple[str, ...] = ("test", "train")
 TEST_BOXES: tuple[str, ...] = ("gt", "detections")
-
-
-def train_frame_subset(frames: Sequence[NocsFrame], fraction: float, seed: int = 0) -> list[NocsFrame]:
-    """A deterministic subset of ``ceil(fraction * n)`` training frames, kept in list order.
-
-    The subset is the first frames of a fixed permutation (``numpy.random.default_rng(seed)``), so a
-    smaller fraction's subset lies inside a larger one's.
-
-    Raises:
-        ValueError: ``fraction`` outside (0, 1].
-    """
-    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
-        raise ValueError(f"train_fraction: expected 0 < f <= 1, got {fraction!r}")
-    n = len(frames)
-    if fraction == 1 or n == 0:
-        return list(frames)
-    k = max(1, math.ceil(fraction * n - 1e-9))
-    keep = np.sort(np.random.default_rng(seed).permutation(n)[:k])
-    return [frames[i] for i in keep]
-
-
-def evenly_spaced(n: int, k: int | None) -> np.ndarray:
-    """Indices of ``min(k, n)`` items evenly spaced over ``0..n-1`` (all of them for ``k`` None)."""
-    if k is None or k >= n:
-        return np.arange(n)
-    if k < 1:
-        raise ValueError(f"val_frames: expected >= 1 or null, got {k}")
-    return np.unique(np.floor(np.arange(k) * (n / k)).astype(np.int64))
-
-
-def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None, train_fraction: float,
-                      subset_seed: int) -> dict[str, list[NocsFrame]]:
-    """The train, val and test frames of a dataset, by the rules of this module's docstring (shared by the
-    per-object and the frame DataModules): val is ``val_frames`` evenly spaced frames of the test list, or of
-    the training list (then held out of training); ``train_fraction`` applies after that."""
-    train = layout.split_frames("train")
-    test = layout.split_frames("test")
-    source = test if val_split == "test" else train
-    val_idx = evenly_spaced(len(source), val_frames)
-    val = [source[i] for i in val_idx]
-    if val_split == "train":
-        held = set(val_idx.tolist())
-        train = [f for i, f in enumerate(train) if i not in held]
-    train = train_frame_subset(train, train_fraction, subset_seed)
-    return {"train": train, "val": val, "test": test}
-
-
-def _plain(value: Any) -> Any:
-    """OmegaConf containers -> plain dicts/lists (Hydra passes DictConfig for nested mappings)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf is a dependency
-        return value
-    if isinstance(value, (DictConfig, ListConfig)):
-        return OmegaConf.to_container(value, resolve=True)
-    return value
 
 
 class NocsDataModule(L.LightningDataModule):
@@ -128,8 +66,9 @@ class NocsDataModule(L.LightningDataModule):
         seed: base seed of the deterministic validation/test sampling.
         train_fraction: fraction 0 < f <= 1 of the training images used (deterministic subset).
         subset_seed: seed of the ``train_fraction`` permutation.
-        val_split: ``'test'`` (default) or ``'train'``: where the validation frames come from.
-        val_frames: number of evenly spaced validation frames (None: the whole split).
+        val_split: ``'train'`` (default: held-out training scenes) or ``'test'`` (watching only); see
+            :mod:`fsnet.data.components.splits`.
+        val_frames: at least this many validation frames (None: the whole source split).
         test_boxes: ``'gt'`` or ``'detections'``.
         detections: path of the detections JSON (needed with ``test_boxes='detections'``).
         match_iou: 2D IoU a detection needs to take a ground-truth instance's targets.
@@ -147,7 +86,7 @@ class NocsDataModule(L.LightningDataModule):
     def __init__(self, root: str | Path, batch_size: int = 32, eval_batch_size: int | None = None,
                  num_workers: int = 4, persistent_workers: bool = True, pin_memory: bool = False,
                  seed: int = 0,
-                 train_fraction: float = 1.0, subset_seed: int = 0, val_split: str = "test",
+                 train_fraction: float = 1.0, subset_seed: int = 0, val_split: str = "train",
                  val_frames: int | None = 100, test_boxes: str = "gt", detections: str | Path | None = None,
                  match_iou: float = 0.5, intrinsics: Mapping[str, float] | None = None,
                  train_points: Mapping[str, Any] | None = None, test_points: Mapping[str, Any] | None = None,
@@ -159,14 +98,8 @@ class NocsDataModule(L.LightningDataModule):
                 raise ValueError(f"{name}: expected an int >= {low}, got {value!r}")
         if eval_batch_size is not None and (not isinstance(eval_batch_size, int) or eval_batch_size < 1):
             raise ValueError(f"eval_batch_size: expected an int >= 1 or None, got {eval_batch_size!r}")
-        if isinstance(train_fraction, bool) or not isinstance(train_fraction, (int, float)) \
-                or not 0 < train_fraction <= 1:
-            raise ValueError(f"train_fraction: expected 0 < f <= 1, got {train_fraction!r}")
-        if val_split not in VAL_SPLITS:
-            raise ValueError(f"val_split: expected one of {VAL_SPLITS}, got {val_split!r}")
-        if val_frames is not None and (isinstance(val_frames, bool) or not isinstance(val_frames, int)
-                                       or val_frames < 1):
-            raise ValueError(f"val_frames: expected an int >= 1 or null, got {val_frames!r}")
+        check_train_fraction(train_fraction)
+        check_val_settings(val_split, val_frames)
         if test_boxes not in TEST_BOXES:
             raise ValueError(f"test_boxes: expected one of {TEST_BOXES}, got {test_boxes!r}")
         if test_boxes == "detections" and detections is None:
@@ -186,11 +119,11 @@ class NocsDataModule(L.LightningDataModule):
         self.test_boxes = test_boxes
         self.detections_path = Path(detections) if detections is not None else None
         self.match_iou = match_iou
-        self.intrinsics = _plain(intrinsics)
-        self.train_cfg = PointConfig.from_mapping(_plain(train_points), **TRAIN_POINT_DEFAULTS)
-        self.test_cfg = PointConfig.from_mapping(_plain(test_points), **TEST_POINT_DEFAULTS)
+        self.intrinsics = to_plain(intrinsics)
+        self.train_cfg = PointConfig.from_mapping(to_plain(train_points), **TRAIN_POINT_DEFAULTS)
+        self.test_cfg = PointConfig.from_mapping(to_plain(test_points), **TEST_POINT_DEFAULTS)
         self.val_cfg = replace(self.test_cfg, min_object_points=max(1, self.train_cfg.min_object_points))
-        self.augment_cfg = AugmentConfig.from_mapping(_plain(augment))
+        self.augment_cfg = AugmentConfig.from_mapping(to_plain(augment))
         self.group_by_frame = group_by_frame
         self.cache_frames = cache_frames
         self.drop_last = drop_last

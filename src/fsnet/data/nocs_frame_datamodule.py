@@ -1,13 +1,8 @@
 """LightningDataModule of whole RGB frames with 2D boxes over a NOCS-layout folder, for the YOLOv3 detector.
 
-Splits (the same semantics as :class:`fsnet.data.nocs_datamodule.NocsDataModule`):
-
-- train: the frames of ``Real/train_list.txt``, optionally a deterministic ``train_fraction`` of them
-  (:func:`fsnet.data.nocs_datamodule.train_frame_subset`); augmented (:mod:`fsnet.data.components.image_augment`).
-- val: ``val_frames`` frames of the TEST split evenly spaced along ``test_list.txt`` (for watching training,
-  not for tuning), or with ``val_split: train`` of the training list, which are then held out of training
-  (before ``train_fraction``). ``val_frames: null`` takes the whole split. Never augmented.
-- test (and predict): every test frame, never augmented.
+Splits: :mod:`fsnet.data.components.splits` (the same as the per-object DataModule's: validation = whole
+training scenes held out of training, by default). Training frames are augmented
+(:mod:`fsnet.data.components.image_augment`); validation, test and predict frames never.
 
 Batches: see :func:`fsnet.data.components.nocs_frames.collate_frames`.
 """
@@ -26,8 +21,9 @@ from torch.utils.data import DataLoader
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
 from fsnet.data.components.nocs_objects import seed_worker
-from fsnet.data.nocs_datamodule import VAL_SPLITS, _plain, split_frame_lists
+from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
 from fsnet.formats.nocs import SUBSET_DIR, NocsFrame, NocsLayout
+from fsnet.utils.config import to_plain
 
 DEFAULT_AUGMENT: Mapping[str, Any] = MappingProxyType(ImageAugmentConfig().to_dict())
 """The default training augmentation: every :class:`ImageAugmentConfig` default (read-only)."""
@@ -54,8 +50,9 @@ class NocsFrameDataModule(L.LightningDataModule):
         seed: seeds the training order and is mixed into every augmented item's random stream.
         train_fraction: fraction 0 < f <= 1 of the training images used (deterministic subset).
         subset_seed: seed of the ``train_fraction`` permutation.
-        val_split: ``'test'`` (default) or ``'train'``: where the validation frames come from.
-        val_frames: number of evenly spaced validation frames (None: the whole split).
+        val_split: ``'train'`` (default: held-out training scenes) or ``'test'`` (watching only); see
+            :mod:`fsnet.data.components.splits`.
+        val_frames: at least this many validation frames (None: the whole source split).
         augment: :class:`ImageAugmentConfig` fields of the training augmentation (missing ones take the
             defaults; default: all defaults); None: no training augmentation.
 
@@ -67,22 +64,18 @@ class NocsFrameDataModule(L.LightningDataModule):
     def __init__(self, root: str | Path, image_size: Sequence[int] = (480, 640), batch_size: int = 16,
                  eval_batch_size: int | None = None, num_workers: int = 2, persistent_workers: bool = True,
                  pin_memory: bool = False, seed: int = 0, train_fraction: float = 1.0, subset_seed: int = 0,
-                 val_split: str = "test", val_frames: int | None = 100,
+                 val_split: str = "train", val_frames: int | None = 100,
                  augment: Mapping[str, Any] | ImageAugmentConfig | None = DEFAULT_AUGMENT) -> None:
         super().__init__()
-        image_size = check_image_size(_plain(image_size))
+        image_size = check_image_size(to_plain(image_size))
         _check_int("batch_size", batch_size, 1)
         _check_int("eval_batch_size", eval_batch_size, 1, optional=True)
         _check_int("num_workers", num_workers, 0)
         _check_int("seed", seed, 0)
         _check_int("subset_seed", subset_seed, 0)
-        if isinstance(train_fraction, bool) or not isinstance(train_fraction, (int, float)) \
-                or not 0 < train_fraction <= 1:
-            raise ValueError(f"train_fraction: expected 0 < f <= 1, got {train_fraction!r}")
-        if val_split not in VAL_SPLITS:
-            raise ValueError(f"val_split: expected one of {VAL_SPLITS}, got {val_split!r}")
-        _check_int("val_frames", val_frames, 1, optional=True)
-        augment = _plain(augment)
+        check_train_fraction(train_fraction)
+        check_val_settings(val_split, val_frames)
+        augment = to_plain(augment)
         self.augment_cfg = None if augment is None else ImageAugmentConfig.from_mapping(augment)
         # Plain values only: checkpoints must load with torch.load(weights_only=True).
         self.save_hyperparameters({

@@ -1,10 +1,14 @@
 # Whole RGB frames with their 2D boxes for the YOLOv3 detector, from a NOCS-layout folder (the synthetic data
 # by default; `data.root=/path/to/NOCS` for NOCS-REAL). Frames are letterboxed to `image_size`; training
 # frames get one random affine (flip, zoom, shift) and an HSV jitter (fsnet.data.components.image_augment).
-# Validation: `val_frames` evenly spaced frames of the TEST split (for watching training, not for tuning;
-# `val_split: train` holds them out of the training list instead). Test / predict: every test frame.
+# Validation: `val_frames` frames held out of the training list (whole scenes; fsnet.data.components.splits);
+# `val_split: test` watches the test split instead (with a warning). Test / predict: every test frame.
+# Generation of the synthetic default as in data/synthetic.yaml.
 _target_: fsnet.data.nocs_frame_datamodule.NocsFrameDataModule
 root: ${paths.data_dir}/synthetic
+generate:                      # fsnet-train generates the synthetic default into an absent or empty root
+  preset: demo
+  overrides: []
 image_size: [480, 640]         # (H, W) network input, multiples of 32; frames are letterboxed into it
 batch_size: 16
 eval_batch_size: null          # null: batch_size
@@ -14,7 +18,7 @@ pin_memory: false
 seed: 0                        # training order and augmentation streams
 train_fraction: 1.0            # 0 < f <= 1: deterministic subset of the training images
 subset_seed: 0
-val_split: test                # test | train
+val_split: train               # train (held-out scenes) | test
 val_frames: 100                # null: the whole split
 
 augment:                       # training only; null: no augmentation. Each one off at its neutral value

@@ -1,10 +1,12 @@
 # Per-object point samples from a NOCS-layout folder (NOCS-REAL by default).
 # Root: `data.root=/path/to/NOCS` on the command line, or the environment variable FSNET_NOCS_ROOT.
-# Validation: `val_frames` evenly spaced frames of the TEST split (for watching training, not for tuning;
-# `val_split: train` holds them out of the training list instead). Test: every test frame with the
-# ground-truth boxes, or `test_boxes: detections` + `detections: file.json` (fsnet.formats.detections).
+# Validation: `val_frames` frames held out of the training list (whole scenes; see NocsDataModule), which
+# choose the tested checkpoint; `val_split: test` takes them from the test split instead (for watching
+# training only: a warning says so). Test: every test frame with the ground-truth boxes, or
+# `test_boxes: detections` + `detections: file.json` (fsnet.formats.detections).
 _target_: fsnet.data.nocs_datamodule.NocsDataModule
 root: ${oc.env:FSNET_NOCS_ROOT,${paths.data_dir}/NOCS}
+generate: null                 # a real dataset: never generated (fsnet-train names a missing root)
 batch_size: 32
 eval_batch_size: null          # null: batch_size
 num_workers: 4
@@ -13,7 +15,7 @@ pin_memory: false
 seed: 0                        # seeds the deterministic val/test sampling
 train_fraction: 1.0            # 0 < f <= 1: deterministic subset of the training images
 subset_seed: 0
-val_split: test                # test | train
+val_split: train               # train (held-out scenes) | test
 val_frames: 100                # null: the whole split
 test_boxes: gt                 # gt | detections
 detections: null

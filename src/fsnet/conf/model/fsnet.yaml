@@ -1,4 +1,4 @@
-# FS-Net at the paper's widths (6.8 M parameters as REFERENCE.md specifies it; the paper quotes about 7.4 M).
+# FS-Net at the paper's widths (6.8 M parameters; the paper quotes about 7.4 M).
 # Med5 of the ablation table.
 _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)

@@ -1,7 +1,6 @@
 # @package _global_
 # A small dataset to try the pipeline end to end: fsnet-synth +preset=demo
-# 500 frames (50 scenes of 10 views), ~160 MB. Measured: 102 s with 2 workers on a 2-core machine shared
-# with other jobs (load ~3); ~155 ms CPU per frame, so about 40 s on 2 idle cores.
+# 500 frames (50 scenes of 10 views), ~160 MB; generation time: docs/experiment_log.md.
 train_frames: 400
 test_frames: 100
 frames_per_scene: 10

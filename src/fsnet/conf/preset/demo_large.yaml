@@ -1,7 +1,8 @@
 # @package _global_
 # The demo dataset's test split (byte for byte: scenes, instances and frames are functions of the seed and
 # their own indices) with a 5x larger training split over 16 instead of 4 instances per category, for the
-# detector's CPU schedule: fsnet-synth +preset=demo_large root=data/synthetic_large  (2100 frames, ~650 MB)
+# CPU schedules for quality (`data=synthetic_large`, `data=frames_large` read it; fsnet-train generates it there):
+#   fsnet-synth +preset=demo_large root=data/synthetic_large  (2100 frames, ~650 MB)
 defaults:
   - demo
 

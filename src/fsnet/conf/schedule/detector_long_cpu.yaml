@@ -1,5 +1,5 @@
 # @package _global_
-# The documented CPU schedule of YOLOv3-tiny on the demo data (half resolution, 60 epochs, mosaic 0.5).
+# YOLOv3-tiny at half resolution for 60 epochs, validated every 5.
 #   fsnet-train +experiment=detector_tiny +schedule=detector_long_cpu
 defaults:
   - detector_demo_cpu

@@ -1,6 +1,6 @@
 # @package _global_
-# A longer CPU schedule (about 16 minutes on 2 cores with the demo data): the demo settings for 18 epochs,
-# learning rate halved every 6 epochs. fsnet-train +experiment=med5 +schedule=long_cpu
+# demo_cpu for 18 epochs, learning rate halved every 6.
+#   fsnet-train +experiment=med5 model=fsnet_cpu +schedule=long_cpu
 defaults:
   - demo_cpu
 

@@ -4,7 +4,7 @@ Everything works on a collated batch (see :func:`fsnet.data.nocs_datamodule.coll
 vectorised over it. The order is deformation -> rotation -> shift -> noise; afterwards the targets that
 depend on the points or the pose are recomputed, so every target describes the augmented sample:
 
-- box-cage deformation (REFERENCE.md "Box-cage deformation", paper Sec. 3.5): points go to the object
+- box-cage deformation (docs/design_decisions.md "Augmentation", paper Sec. 3.5): points go to the object
   frame, ``P' = R^T (P - T)``; x, y, z are scaled by factors in U(0.8, 1.2); for mug and bowl x and z are
   then tapered by ``1 + s * clamp((y - y_min) / height, 0, 1)``, s in U(-0.2, 0.2), ``y_min`` and ``height``
   those of the scaled box cage; then ``P = R P'' + T``. All points of the crop move (the paper deforms the

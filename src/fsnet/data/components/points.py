@@ -1,6 +1,6 @@
 """Per-object point samples from an RGB-D frame: box jitter, crop, back-projection, cut, sampling, targets.
 
-The steps follow REFERENCE.md ("Points from an RGB-D frame"):
+The steps (docs/design_decisions.md, "Point extraction"):
 
 1. a 2D box ``[y1, x1, y2, x2]`` (pixels, ``y2``/``x2`` exclusive) selects pixels: the ground-truth box
    with jitter (scale U(0.9, 1.2) per side length, centre shift U(-10 %, +10 %) of the side) in training,

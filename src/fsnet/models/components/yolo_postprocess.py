@@ -1,7 +1,7 @@
 """From raw YOLO outputs to detections: decoding, score threshold, per-class NMS, and the sphere-centre pixel.
 
-FS-Net centres its 3D cut at the depth of the detector's most confident location (REFERENCE.md, "Points from
-an RGB-D frame"): here, for each detection, the centre of the cell of maximal objectness (over the anchors
+FS-Net centres its 3D cut at the depth of the detector's most confident location (docs/design_decisions.md, "Point
+extraction"): here, for each detection, the centre of the cell of maximal objectness (over the anchors
 of the detection's scale) among the cells whose centres lie inside the box.
 """
 
