@@ -59,7 +59,7 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
         return c
 
     on_detections = pose_cfg("data.test_boxes=detections", f"data.detections={path}")
-    datamodule = instantiate(on_detections.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(on_detections), _convert_="all")
     datamodule.setup("test")
     assert len(datamodule.test_set) == len(detections)
     # As `make demo` does: a (very short) pose training, then its checkpoint tested on the detector's boxes.

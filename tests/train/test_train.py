@@ -178,7 +178,8 @@ def test_train_generates_missing_synthetic_data_and_says_so(tmp_path: Path):
     synth = "data.generate.overrides=[" + ",".join(f"'{item}'" for item in items) + "]"
     proc = subprocess.run([str(bin_dir / "fsnet-train"), f"data.root={root}", synth, "model=fsnet_tiny",
                            "debug=fdr", "data.num_workers=0", "data.batch_size=2", "data.train_points.n_points=128",
-                           "data.train_points.min_object_points=5", f"paths.log_dir={tmp_path / 'logs'}"],
+                           "data.train_points.min_object_points=5", "data.val_frames=2",
+                           f"paths.log_dir={tmp_path / 'logs'}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert f"{root}: generating the synthetic default" in proc.stderr
