@@ -92,7 +92,13 @@ def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    train(cfg)
+    from fsnet.callbacks.signal_stop import StoppedBySignal
+
+    try:
+        train(cfg)
+    except StoppedBySignal as stop:  # SIGTERM / SIGINT: a checkpoint is written, the test skipped
+        print(f"fsnet-train: {stop}", file=sys.stderr)
+        sys.exit(stop.exit_status)
 
 
 if __name__ == "__main__":

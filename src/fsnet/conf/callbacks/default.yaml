@@ -21,6 +21,9 @@ lr_monitor:
   logging_interval: epoch
 rng_state:
   _target_: fsnet.callbacks.RngStateCheckpoint
+signal_stop:                   # SIGTERM / SIGINT: last_checkpoint's file at the next step, then stop (no test;
+  _target_: fsnet.callbacks.SignalStop                    # exit status 128 + signal, resume with ckpt_path=)
+  checkpoint_filename: ${..last_checkpoint.filename}
 pose_images:
   _target_: fsnet.callbacks.PoseImageLogger
   every_n_epochs: 1
