@@ -12,6 +12,7 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
 from fsnet.cli.train import train
+from fsnet.constants import CATEGORIES
 from fsnet.utils.config import CONFIG_DIR, compose_config
 
 DETECTOR_EXPERIMENTS = ("detector", "detector_tiny")  # composed and run in test_detector.py
@@ -48,11 +49,73 @@ def test_experiment_needs_the_plus_and_paper_defaults():
         compose_config("train", ["experiment=med5"])
 
 
-def test_fast_dev_run_trains_validates_and_tests(make_cfg):
+def test_fast_dev_run_trains_validates_and_tests_on_the_network_predictions_of_every_test_frame(make_cfg,
+                                                                                             monkeypatch):
+    # fast_dev_run: one training step, one validation and one test batch. Spies record the weights before the
+    # fit, the trainer and model that test, and every NocsPoseMAP update.
+    import lightning as L
+    import numpy as np
+
+    from fsnet.geometry.boxes import make_rt
+    from fsnet.metrics.nocs_map import NocsPoseMAP, headline
+    from fsnet.models.prediction import predict_pose
+
+    seen, updates = {}, []
+    real_fit, real_test, real_update = L.Trainer.fit, L.Trainer.test, NocsPoseMAP.update
+
+    def fit(self, model, *args, **kwargs):
+        seen["initial"] = {k: v.detach().clone() for k, v in model.named_parameters()}
+        return real_fit(self, model, *args, **kwargs)
+
+    def test(self, model, *args, **kwargs):
+        seen.update(trainer=self, model=model)
+        return real_test(self, model, *args, **kwargs)
+
+    def update(self, preds, targets):
+        updates.append((self, preds, targets))
+        return real_update(self, preds, targets)
+
+    monkeypatch.setattr(L.Trainer, "fit", fit)
+    monkeypatch.setattr(L.Trainer, "test", test)
+    monkeypatch.setattr(NocsPoseMAP, "update", update)
     cfg = make_cfg("+experiment=med5", "debug=fdr")
     results = train(cfg)
-    table = results["test"]["exact"]
-    assert set(table) >= {"IoU25", "IoU50", "10deg10cm"} and "mean" in table["IoU50"]
+    trainer, model = seen["trainer"], seen["model"]
+    # The optimiser stepped: one step, and the weights moved (not only BatchNorm's running statistics).
+    assert trainer.global_step == 1
+    assert not all(torch.equal(seen["initial"][k], v) for k, v in model.named_parameters())
+    assert all(torch.isfinite(v) for k, v in trainer.callback_metrics.items() if "loss" in k)
+    # The test metric saw every test frame's ground truth (also of the frames no test batch reached) ...
+    ((_, preds, targets),) = [(m, p, t) for m, p, t in updates if m is model.metrics["test"]["exact"]]
+    test_set = trainer.datamodule.test_set
+    assert len(targets) == len(test_set.frames)
+    expected_gt = [test_set.frame_targets(f)["class_ids"].tolist() for f in range(len(test_set.frames))]
+    assert [np.asarray(t["class_ids"]).tolist() for t in targets] == expected_gt
+    # ... and, as predictions, the network's poses of the one test batch, frame by frame.
+    batch = next(iter(trainer.datamodule.test_dataloader()))
+    with torch.no_grad():
+        pose = predict_pose(model.eval()(batch), batch["category"], batch["mean_size"], "svd")
+    expected = make_rt(pose["R"], pose["T"]).numpy()
+    frames = batch["frame_index"].tolist()
+    for f, pred in enumerate(preds):
+        rows = [i for i, g in enumerate(frames) if g == f]
+        assert len(pred["class_ids"]) == len(rows)
+        if rows:
+            np.testing.assert_allclose(np.asarray(pred["RTs"]), expected[rows], atol=1e-6)
+            assert list(pred["class_ids"]) == (batch["category"][rows] + 1).tolist()
+    assert sum(len(p["class_ids"]) for p in preds) == len(batch["category"]) > 0
+    # The reported table is the metric of exactly these inputs: a number for each class with test ground truth,
+    # 0 for those with neither ground truth nor prediction (the NOCS script's convention).
+    metric = NocsPoseMAP(iou_mode="exact")
+    metric.update(preds, targets)
+    table, recomputed = results["test"]["exact"], headline(metric.compute())
+    for key, row in table.items():
+        for name, value in row.items():
+            assert value == recomputed[key][name] or (np.isnan(value) and np.isnan(recomputed[key][name]))
+    present = {c for classes in expected_gt for c in classes}
+    assert set(batch["category"].tolist()) <= {c - 1 for c in present}
+    for c, name in enumerate(CATEGORIES, start=1):
+        assert (table["IoU25"][name] == table["IoU25"][name]) if c in present else table["IoU25"][name] == 0.0
 
 
 def _weights_after(cfg) -> dict[str, torch.Tensor]:
