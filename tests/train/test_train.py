@@ -51,21 +51,21 @@ def test_experiment_needs_the_plus_and_paper_defaults():
 
 def test_fast_dev_run_trains_validates_and_tests_on_the_network_predictions_of_every_test_frame(make_cfg,
                                                                                              monkeypatch):
-    # fast_dev_run: one training step, one validation and one test batch. Spies record the weights before the
-    # fit, the trainer and model that test, and every NocsPoseMAP update.
+    # fast_dev_run: one training step, one validation and one test batch. Spies record the weights at the
+    # start of training, the trainer and model that test, and every NocsPoseMAP update.
     import lightning as L
     import numpy as np
 
     from fsnet.geometry.boxes import make_rt
     from fsnet.metrics.nocs_map import NocsPoseMAP, headline
+    from fsnet.models.fsnet_module import FSNetModule
     from fsnet.models.prediction import predict_pose
 
     seen, updates = {}, []
-    real_fit, real_test, real_update = L.Trainer.fit, L.Trainer.test, NocsPoseMAP.update
+    real_test, real_update = L.Trainer.test, NocsPoseMAP.update
 
-    def fit(self, model, *args, **kwargs):
-        seen["initial"] = {k: v.detach().clone() for k, v in model.named_parameters()}
-        return real_fit(self, model, *args, **kwargs)
+    def train_start(self):  # after the module's setup
+        seen["initial"] = {k: v.detach().clone() for k, v in self.named_parameters()}
 
     def test(self, model, *args, **kwargs):
         seen.update(trainer=self, model=model)
@@ -75,7 +75,7 @@ def test_fast_dev_run_trains_validates_and_tests_on_the_network_predictions_of_e
         updates.append((self, preds, targets))
         return real_update(self, preds, targets)
 
-    monkeypatch.setattr(L.Trainer, "fit", fit)
+    monkeypatch.setattr(FSNetModule, "on_train_start", train_start)
     monkeypatch.setattr(L.Trainer, "test", test)
     monkeypatch.setattr(NocsPoseMAP, "update", update)
     cfg = make_cfg("+experiment=med5", "debug=fdr")
