@@ -14,7 +14,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 from fsnet.ops import native_kernel_error
-from fsnet.utils.config import compose_config
+from fsnet.utils.config import compose_app_config, compose_config
 from nocs_tiny import build_tiny_nocs
 
 
@@ -73,11 +73,9 @@ def tiny_root(tmp_path_factory) -> Path:
     from fsnet.synth.generate import generate_dataset
 
     root = tmp_path_factory.mktemp("synthetic") / "data"
-    cfg = compose_config("synth", [f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4",
-                                   "camera.width=160", "camera.height=120", "workers=1", "progress=false",
-                                   "models.train_per_category=1", "models.test_per_category=1"])
-    cfg = OmegaConf.to_container(cfg, resolve=False)
-    cfg.pop("hydra", None)
-    generate_dataset(OmegaConf.create(cfg))
+    generate_dataset(compose_app_config("synth", [
+        f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4", "camera.width=160",
+        "camera.height=120", "workers=1", "progress=false", "models.train_per_category=1",
+        "models.test_per_category=1"]))
     GlobalHydra.instance().clear()
     return root
