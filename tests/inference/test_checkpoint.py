@@ -26,11 +26,13 @@ def test_training_writes_the_description_and_it_loads_weights_only(pose_ckpt, de
     from hydra.utils import instantiate
     from inference_runs import pose_config
 
+    from fsnet.cli.train import datamodule_config
+
     pose = torch.load(pose_ckpt, weights_only=True)[DESCRIPTION_KEY]
     assert pose["format_version"] == FORMAT_VERSION and pose["kind"] == "pose"
     assert pose["model"]["_target_"] == "fsnet.models.fsnet_module.FSNetModule"
     assert pose["model"]["net"]["encoder_widths"] == [16, 16, 32, 32, 64]  # conf/model/fsnet_tiny.yaml
-    expected = instantiate(pose_config(tiny_root, tmp_path).data, _convert_="all").test_cfg  # the run's settings
+    expected = instantiate(datamodule_config(pose_config(tiny_root, tmp_path)), _convert_="all").test_cfg
     assert PointConfig.from_mapping(pose["data"]["test_points"]) == expected
     assert pose["data"]["seed"] == 0 and pose["data"]["intrinsics"] is None
     detector = torch.load(detector_ckpt, weights_only=True)[DESCRIPTION_KEY]

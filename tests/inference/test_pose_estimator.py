@@ -11,6 +11,7 @@ import pytest
 from hydra.utils import instantiate
 from inference_runs import detector_config, pose_config
 
+from fsnet.cli.train import datamodule_config
 from fsnet.constants import CATEGORIES
 from fsnet.data.components.nocs_objects import NocsObjectDataset
 from fsnet.geometry.camera import Camera
@@ -107,7 +108,7 @@ def test_bad_inputs_give_clear_errors(estimator, test_set):
 def test_the_estimator_reproduces_the_test_datamodules_samples_and_poses(pose_ckpt, estimator, test_set, tiny_root,
                                                                          tmp_path):
     cfg = pose_config(tiny_root, tmp_path)
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     module = build_module(load_checkpoint(pose_ckpt, "pose"))
     predicted = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False).predict(module, datamodule)
     by_frame: dict[int, list] = {}
@@ -140,7 +141,7 @@ def test_the_detector_finds_the_objects_as_its_predict_step_does(pose_ckpt, dete
     assert frame.timings["detect"] > 0 and len(frame.objects) + frame.dropped <= 5  # model.max_detections
     assert len(calls) == (1 if frame.objects else 0)
     cfg = detector_config(tiny_root, tmp_path)
-    datamodule = instantiate(cfg.data, _convert_="all")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     module = build_module(load_checkpoint(detector_ckpt, "detector"))
     predicted = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False).predict(module, datamodule)
     first = [d for d in predicted[0] if d["frame"] == test_set.frames[0].name]
