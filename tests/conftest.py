@@ -1,6 +1,7 @@
 """Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, a tiny
 NOCS-layout dataset (``nocs_tiny``) built once per module with private copies, and a tiny synthetic dataset
-(``tiny_root``) generated once per session."""
+(``tiny_root``) generated once per session, and the checkpoints of seconds-long FS-Net and detector runs on it
+(``pose_ckpt``, ``detector_ckpt``; :mod:`tiny_runs`)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+import tiny_runs
 from fsnet.ops import native_kernel_error
 from fsnet.utils.config import compose_app_config, compose_config
 from nocs_tiny import build_tiny_nocs
@@ -79,3 +81,23 @@ def tiny_root(tmp_path_factory) -> Path:
         "models.test_per_category=1"]))
     GlobalHydra.instance().clear()
     return root
+
+
+@pytest.fixture(scope="session")
+def pose_ckpt(tiny_root, tmp_path_factory) -> Path:
+    """last.ckpt of the tiny FS-Net run (self-describing)."""
+    from fsnet.cli.train import train
+
+    out = tmp_path_factory.mktemp("pose_run")
+    train(tiny_runs.pose_config(tiny_root, out, "test=false"))
+    return out / "run" / "checkpoints" / "last.ckpt"
+
+
+@pytest.fixture(scope="session")
+def detector_ckpt(tiny_root, tmp_path_factory) -> Path:
+    """last.ckpt of the tiny detector run (self-describing)."""
+    from fsnet.cli.train import train
+
+    out = tmp_path_factory.mktemp("detector_run")
+    train(tiny_runs.detector_config(tiny_root, out))
+    return out / "run" / "checkpoints" / "last.ckpt"

@@ -24,9 +24,9 @@ from fsnet.models.fsnet_module import FSNetModule
 
 def test_training_writes_the_description_and_it_loads_weights_only(pose_ckpt, detector_ckpt, tiny_root, tmp_path):
     from hydra.utils import instantiate
-    from inference_runs import pose_config
 
     from fsnet.cli.train import datamodule_config
+    from tiny_runs import pose_config
 
     pose = torch.load(pose_ckpt, weights_only=True)[DESCRIPTION_KEY]
     assert pose["format_version"] == FORMAT_VERSION and pose["kind"] == "pose"

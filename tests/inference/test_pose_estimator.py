@@ -9,7 +9,6 @@ import lightning as L
 import numpy as np
 import pytest
 from hydra.utils import instantiate
-from inference_runs import detector_config, pose_config
 
 from fsnet.cli.train import datamodule_config
 from fsnet.constants import CATEGORIES
@@ -17,6 +16,7 @@ from fsnet.data.components.nocs_objects import NocsObjectDataset
 from fsnet.geometry.camera import Camera
 from fsnet.inference import STAGES, PoseEstimator
 from fsnet.inference.checkpoint import build_module, load_checkpoint
+from tiny_runs import detector_config, pose_config
 
 
 @pytest.fixture(scope="module")

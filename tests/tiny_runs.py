@@ -1,5 +1,5 @@
-"""The tiny training runs whose checkpoints the inference tests use (a plain module, imported by name: pytest
-puts this folder on the path)."""
+"""Configs of the seconds-long training runs whose checkpoints the inference and command tests use (a plain module
+that test files of any folder import; the ``pose_ckpt`` and ``detector_ckpt`` fixtures are in tests/conftest.py)."""
 
 from __future__ import annotations
 
