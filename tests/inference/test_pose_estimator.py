@@ -8,6 +8,7 @@ import json
 import lightning as L
 import numpy as np
 import pytest
+import torch
 from hydra.utils import instantiate
 
 from fsnet.cli.train import datamodule_config
@@ -149,3 +150,24 @@ def test_the_detector_finds_the_objects_as_its_predict_step_does(pose_ckpt, dete
     assert [(q.box, q.class_id, q.centre) for q in queries] == [(tuple(d["box"]), d["class_id"], tuple(d["centre"]))
                                                                  for d in first]
     assert [q.score for q in queries] == pytest.approx([d["score"] for d in first], rel=1e-5)  # batch of 2 vs 1
+
+
+def test_thresholding_before_nms_at_the_hand_over_score_keeps_the_same_detections(detector_ckpt, tiny_root,
+                                                                                   tmp_path):
+    cfg = detector_config(tiny_root, tmp_path, "model.max_detections=100")
+    datamodule = instantiate(datamodule_config(cfg), _convert_="all")
+    datamodule.setup("test")
+    batch = next(iter(datamodule.test_dataloader()))
+    module = build_module(load_checkpoint(detector_ckpt, "detector"))
+    with torch.inference_mode():
+        full = module.predict_frames(batch)
+        for image in full:
+            scores = image["scores"]
+            assert len(scores) > 4
+        threshold = float(torch.cat([p["scores"] for p in full]).median())
+        fast = module.predict_frames(batch, min_score=threshold)
+    for a, b in zip(full, fast, strict=True):
+        keep = a["scores"] >= threshold
+        assert 0 < int(keep.sum()) < len(keep)  # the threshold cuts both ways
+        for key in ("boxes", "scores", "labels", "centres"):
+            assert torch.equal(a[key][keep], b[key]), key

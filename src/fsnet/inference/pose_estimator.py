@@ -201,7 +201,8 @@ class PoseEstimator:
         batch = {"images": image[None].to(self.device), "affine": torch.from_numpy(affine[None].astype(np.float32)),
                  "orig_size": torch.tensor([[h, w]]), "frame": [frame]}
         with torch.inference_mode():
-            detections = self.detector.handover(batch, self.detector.predict_frames(batch))
+            preds = self.detector.predict_frames(batch, min_score=self.detector.hparams.detections_min_score)
+            detections = self.detector.handover(batch, preds)
         return [ObjectQuery(d.box, d.class_id, d.score, d.centre) for d in detections]
 
     def estimate(self, color: np.ndarray, depth: np.ndarray, camera: Camera | Any | None = None,

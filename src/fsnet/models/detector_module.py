@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -111,16 +112,25 @@ class DetectorModule(L.LightningModule):
         return self._loss(self(batch["images"]), batch, "train")
 
     # ----------------------------------------------------------------------------------- evaluation
-    def predict_frames(self, batch: Mapping[str, Any], outputs: list[torch.Tensor] | None = None
-                       ) -> list[dict[str, torch.Tensor]]:
+    def predict_frames(self, batch: Mapping[str, Any], outputs: list[torch.Tensor] | None = None,
+                       min_score: float | None = None) -> list[dict[str, torch.Tensor]]:
         """Detections of a batch in the ORIGINAL images' pixels: ``boxes`` (N, 4) xyxy, ``scores``,
-        ``labels`` (N,) class indices, ``centres`` (N, 2) (x, y) of maximal objectness."""
+        ``labels`` (N,) class indices, ``centres`` (N, 2) (x, y) of maximal objectness.
+
+        Args:
+            min_score: score threshold before NMS; None: ``conf_threshold`` (what the mAP sees). The hand-over
+                passes ``detections_min_score``: a box below it only ever suppresses boxes below it, so the
+                detections above it are the same, found without NMS over thousands of low-score candidates.
+        """
         if not self.net.has_anchors:
             raise ValueError("the detector has no anchors (train it, or load a trained checkpoint)")
         if outputs is None:
             outputs = self(batch["images"])
         hp = self.hparams
-        dets = postprocess(outputs, self.net.anchors, self.net.strides, hp.conf_threshold, hp.iou_threshold,
+        threshold = hp.conf_threshold
+        if min_score is not None:  # postprocess keeps scores > threshold: just below min_score keeps scores >= it
+            threshold = max(threshold, float(np.nextafter(np.float32(min_score), np.float32(-np.inf))))
+        dets = postprocess(outputs, self.net.anchors, self.net.strides, threshold, hp.iou_threshold,
                            hp.max_detections, hp.pre_nms_topk)
         out = []
         for i, d in enumerate(dets):
@@ -161,7 +171,8 @@ class DetectorModule(L.LightningModule):
     def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> list[dict[str, Any]]:
         """``trainer.predict``: the batch's detections (score >= ``detections_min_score``) as the JSON objects
         of a detections file (``Detection.to_json``; plain dicts, which Lightning's output handling accepts)."""
-        return [d.to_json() for d in self.handover(batch, self.predict_frames(batch))]
+        preds = self.predict_frames(batch, min_score=self.hparams.detections_min_score)
+        return [d.to_json() for d in self.handover(batch, preds)]
 
     def _eval_epoch_end(self, stage: str) -> dict[str, Any]:
         result = self.metrics[stage].compute()
