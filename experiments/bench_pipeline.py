@@ -20,24 +20,30 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import tempfile
-import time
-from pathlib import Path
+import os
 
-import numpy as np
-import torch
-from hydra.core.global_hydra import GlobalHydra
-from hydra.utils import instantiate
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the commands run (fsnet-eval, fsnet-predict)
 
-from fsnet.data.components.letterbox import letterbox_input
-from fsnet.data.components.nocs_objects import NocsObjectDataset
-from fsnet.data.components.points import PointConfig
-from fsnet.inference.frame_poses import STAGES
-from fsnet.inference.pose_estimator import PoseEstimator
-from fsnet.synth.generate import generate_dataset
-from fsnet.utils.config import compose_app_config, compose_config
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from hydra.core.global_hydra import GlobalHydra  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from fsnet.data.components.letterbox import letterbox_input  # noqa: E402
+from fsnet.data.components.nocs_objects import NocsObjectDataset  # noqa: E402
+from fsnet.data.components.points import PointConfig  # noqa: E402
+from fsnet.inference.frame_poses import STAGES  # noqa: E402
+from fsnet.inference.pose_estimator import PoseEstimator  # noqa: E402
+from fsnet.synth.generate import generate_dataset  # noqa: E402
+from fsnet.utils.allocator import retain_freed_memory  # noqa: E402
+from fsnet.utils.config import compose_app_config, compose_config  # noqa: E402
 
 WIDTHS: tuple[str, ...] = ("fsnet", "fsnet_small")
 DETECTOR_INPUT: tuple[int, int] = (256, 320)
@@ -52,8 +58,6 @@ def make_frames(root: Path, frames: int) -> NocsObjectDataset:
     GlobalHydra.instance().clear()
     test_points = compose_config("train", [f"data.root={root}"]).data.test_points
     GlobalHydra.instance().clear()
-    from omegaconf import OmegaConf
-
     points = PointConfig.from_mapping(OmegaConf.to_container(test_points, resolve=True))
     return NocsObjectDataset(root, "test", points=points)
 
@@ -108,10 +112,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    retain_freed_memory()  # as the commands do
     summary = []
     with tempfile.TemporaryDirectory() as tmp:
         dataset = make_frames(Path(tmp) / "data", args.frames)
-        frames = [(f, dataset.frames[f].load_color(), dataset.frames[f].load_depth()) for f in range(len(dataset.frames))]
+        frames = [(f, frame.load_color(), frame.load_depth()) for f, frame in enumerate(dataset.frames)]
         for width in args.widths:
             estimator = build_estimator(width, dataset.cfg)
             generator = torch.Generator().manual_seed(0)

@@ -46,6 +46,10 @@ def evaluate(cfg: DictConfig):
         raise ValueError("boxes=detections needs a detections file: data.detections=PATH")
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
+    if cfg.get("retain_freed_memory", False):
+        from fsnet.utils.allocator import retain_freed_memory
+
+        retain_freed_memory()
     layout = NocsLayout(cfg.data.root)
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
                                                device=cfg.device, fuse=cfg.fuse)

@@ -136,6 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def predict(args: argparse.Namespace) -> int:
     from fsnet.formats.images import encode_png
     from fsnet.inference.pose_estimator import PoseEstimator, check_frame
+    from fsnet.utils.allocator import retain_freed_memory
     from fsnet.utils.atomic import atomic_write_bytes, atomic_write_json
     from fsnet.visualization.pose_drawing import draw_frame_poses
 
@@ -144,6 +145,7 @@ def predict(args: argparse.Namespace) -> int:
         raise InputError("--detector: missing; fsnet-predict finds the objects with the detector checkpoint")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise InputError(f"--depth-scale: expected metres per depth unit > 0, got {args.depth_scale}")
+    retain_freed_memory()  # as fsnet-train: large tensors stop page-faulting (fsnet.utils.allocator)
     estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device)
     camera = resolve_camera(args, estimator.camera)
     K = camera.matrix().numpy()

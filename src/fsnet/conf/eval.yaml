@@ -22,4 +22,5 @@ draw_frames: 8              # overlay pictures of the first K frames (0: none)
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
 threads: null               # torch CPU threads (null: torch's default)
+retain_freed_memory: true   # glibc malloc keeps freed memory: large tensors stop page-faulting (fsnet.utils.allocator)
 progress: null              # progress bar; null = only on a terminal
