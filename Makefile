@@ -45,6 +45,7 @@ bench: install
 	$(PY) experiments/bench_data.py
 	$(PY) experiments/bench_shape_net.py --quick
 	$(PY) experiments/bench_detector.py
+	$(PY) experiments/bench_pipeline.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache
