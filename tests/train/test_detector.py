@@ -128,8 +128,10 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
                                    f"data.detections={path}"))
     assert "IoU50" in model_results["test"]["exact"]
     assert "test split, detector boxes" in capsys.readouterr().out
-    with pytest.raises(FileNotFoundError):  # train=false really tests ckpt_path's weights
-        train(pose_cfg("train=false", f"ckpt_path={tmp_path / 'missing.ckpt'}"))
+    from fsnet.inference.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="missing.ckpt: no such checkpoint file"):  # train=false really
+        train(pose_cfg("train=false", f"ckpt_path={tmp_path / 'missing.ckpt'}"))          # tests ckpt_path's weights
 
 
 @pytest.mark.slow
