@@ -75,6 +75,19 @@ def test_iou_mode_flag_and_nan_as_null(tmp_path, images):
         (lambda im: im["pred_RTs"].__setitem__((0, 0, 3), np.nan),
          r"results_0001\.pkl: image 0: field 'pred_RTs' holds NaN"),
         (lambda im: im["gt_class_ids"].__setitem__(0, 9), r"field 'gt_class_ids' holds 9, outside 1..6"),
+        # Values compute() used to meet unchecked (a traceback without file or image, or silent nonsense):
+        (lambda im: im["pred_scales"].__setitem__((2, 1), -0.1),
+         r"results_0001\.pkl: image 0: field 'pred_scales' holds extents <= 0: .* \(entry 2\)"),
+        (lambda im: im["gt_scales"].__setitem__((0, 0), 0.0),
+         r"results_0001\.pkl: image 0: field 'gt_scales' holds extents <= 0: .* \(entry 0\)"),
+        (lambda im: im["gt_RTs"].__setitem__((1, 0, 1), im["gt_RTs"][1, 0, 1] + 0.3),
+         r"results_0001\.pkl: image 0: field 'gt_RTs' has a 3x3 part that is not a scaled rotation .*\(entry 1\)"),
+        (lambda im: im["pred_RTs"].__setitem__((0, slice(None, 3), 0), -im["pred_RTs"][0, :3, 0]),
+         r"results_0001\.pkl: image 0: field 'pred_RTs' has a 3x3 part with non-positive determinant"),
+        (lambda im: im["pred_RTs"].__setitem__((1, 3, 0), 0.5),
+         r"results_0001\.pkl: image 0: field 'pred_RTs' has a last row other than \[0, 0, 0, 1\]"),
+        (lambda im: im["gt_handle_visibility"].__setitem__(0, 2),
+         r"results_0001\.pkl: image 0: field 'gt_handle_visibility' holds 2 \(entry 0\), expected 0 or 1"),
     ],
 )
 def test_bad_files_name_file_image_and_field(tmp_path, images, capsys, corrupt, message):

@@ -124,6 +124,9 @@ def test_handle_visibility_changes_mug_rotation_rule():
         (lambda p, t: p.update(scales=np.full((1, 3), np.nan)), "field 'scales' holds NaN"),
         (lambda p, t: t.update(class_ids=[7]), "field 'class_ids' holds 7, outside 1..6"),
         (lambda p, t: p.update(scores=[0.5, 0.4]), "field 'scores' has 2 entries but 'class_ids' has 1"),
+        (lambda p, t: p.update(scales=-np.ones((1, 3))), r"field 'scales' holds extents <= 0"),
+        (lambda p, t: t.update(RTs=np.diag([1.0, 2.0, 1.0, 1.0])[None]), "not a scaled rotation sR"),
+        (lambda p, t: t.update(handle_visibility=[-1]), "field 'handle_visibility' holds -1"),
     ],
 )
 def test_bad_input_is_rejected_with_the_field(change, message):
@@ -132,6 +135,20 @@ def test_bad_input_is_rejected_with_the_field(change, message):
     change(preds, targets)
     with pytest.raises(ValueError, match=message):
         NocsPoseMAP().update([preds], [targets])
+
+
+def test_similarity_transforms_in_both_conventions_pass_and_shears_do_not():
+    from fsnet.metrics.nocs_map import rt_problem
+
+    c, s = np.cos(0.7), np.sin(0.7)
+    rt = np.eye(4)
+    rt[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    scaled = rt.copy()
+    scaled[:3, :3] *= 0.25  # [sR | T]
+    assert rt_problem(np.stack([rt, scaled]).astype(np.float32).astype(np.float64)) is None
+    sheared = scaled.copy()
+    sheared[0, 1] += 0.01  # 4 % of s: a shear no rotation has
+    assert "(entry 1)" in rt_problem(np.stack([rt, sheared]))
 
 
 def test_unknown_iou_mode():

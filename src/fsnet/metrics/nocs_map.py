@@ -41,8 +41,73 @@ def _as_array(value, dtype) -> np.ndarray:
     return np.asarray(value, dtype=dtype)
 
 
+SIMILARITY_TOL = 1e-3
+"""Largest ``|M^T M / s^2 - I|`` entry accepted for the 3x3 part ``M = sR`` of an ``RTs`` entry (results are
+often stored in float32, whose rounding is ~1e-7; a shear or a non-uniform scale gives far more)."""
+
+
+def _first_bad(values: np.ndarray, bad: np.ndarray) -> str:
+    """``"<value> (entry <i>)"`` of the first entry (along axis 0) that ``bad (N,)`` flags."""
+    i = int(np.flatnonzero(bad)[0])
+    value = values[i]
+    shown = f"{value:g}" if np.ndim(value) == 0 else np.array2string(value, precision=4, separator=", ")
+    return f"{shown} (entry {i})"
+
+
+def class_id_problem(cls: np.ndarray) -> str | None:
+    """What is wrong with class ids ``(N,)``: each must be a whole number in 1..NUM_CATEGORIES."""
+    bad = (cls < 1) | (cls > len(CATEGORIES)) | (cls != np.round(cls))
+    if bad.any():
+        return f"holds {cls[bad][0]:g}, outside 1..{len(CATEGORIES)}"
+    return None
+
+
+def rt_problem(rt: np.ndarray, tol: float = SIMILARITY_TOL) -> str | None:
+    """What is wrong with poses ``(N, 4, 4)``: each must be a similarity transform ``[sR | T; 0 0 0 1]`` with
+    ``s > 0`` and ``R`` a rotation (the two NOCS conventions, ``[sR | T]`` and ``[R | T]``, are both)."""
+    bottom = np.abs(rt[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1) > 1e-6
+    if bottom.any():
+        return f"has a last row other than [0, 0, 0, 1]: {_first_bad(rt[:, 3], bottom)}"
+    m = rt[:, :3, :3]
+    det = np.linalg.det(m)
+    if (det <= 0).any():
+        return f"has a 3x3 part with non-positive determinant: {_first_bad(det, det <= 0)}"
+    gram = np.swapaxes(m, 1, 2) @ m
+    s2 = np.trace(gram, axis1=1, axis2=2)[:, None, None] / 3  # s^2 of sR
+    off = np.abs(gram / s2 - np.eye(3)).max(axis=(1, 2))
+    if (off > tol).any():
+        return (f"has a 3x3 part that is not a scaled rotation sR (|M^T M / s^2 - I| = "
+                f"{_first_bad(off, off > tol)}, tolerance {tol:g})")
+    return None
+
+
+def scale_problem(scales: np.ndarray) -> str | None:
+    """What is wrong with box extents ``(N, 3)``: each must be > 0."""
+    bad = (scales <= 0).any(axis=1)
+    if bad.any():
+        return f"holds extents <= 0: {_first_bad(scales, bad)}; box extents must be > 0"
+    return None
+
+
+def handle_visibility_problem(visible: np.ndarray) -> str | None:
+    """What is wrong with handle visibility flags ``(N,)``: each must be 0 or 1."""
+    bad = (visible != 0) & (visible != 1)
+    if bad.any():
+        return f"holds {_first_bad(visible, bad)}, expected 0 or 1"
+    return None
+
+
+VALUE_CHECKS = {"class_ids": class_id_problem, "RTs": rt_problem, "scales": scale_problem,
+                "handle_visibility": handle_visibility_problem}
+"""Per field, the function saying what is wrong with its (finite, well-shaped) values, or None."""
+
+
 def check_image(entry: Mapping, keys: Sequence[str], where: str, prefix: str = "") -> dict[str, torch.Tensor]:
     """Validate one image's predictions or targets; returns float64 / long tensors keyed like ``keys``.
+
+    Shapes, lengths and finiteness are checked for every field, then the values with :data:`VALUE_CHECKS`
+    (class ids in range, poses that are similarity transforms, extents > 0, handle flags 0 or 1), so that
+    nothing the metric cannot evaluate reaches ``compute()``. Errors read ``<where>: field '<name>' <problem>``.
 
     Args:
         entry: mapping holding ``prefix + key`` for every key.
@@ -77,16 +142,11 @@ def check_image(entry: Mapping, keys: Sequence[str], where: str, prefix: str = "
         if not np.isfinite(t).all():
             raise ValueError(f"{where}: field {field!r} holds NaN or infinite values")
         out[key] = t
-    cls = out["class_ids"]
-    bad = (cls < 1) | (cls > len(CATEGORIES)) | (cls != np.round(cls))
-    if bad.any():
-        raise ValueError(f"{where}: field {prefix + 'class_ids'!r} holds {cls[bad][0]:g}, "
-                         f"outside 1..{len(CATEGORIES)}")
-    rt = out["RTs"]
-    if rt.shape[0] and not np.allclose(rt[:, 3], [0.0, 0.0, 0.0, 1.0]):
-        raise ValueError(f"{where}: field {prefix + 'RTs'!r} has a last row other than [0, 0, 0, 1]")
-    if rt.shape[0] and (np.linalg.det(rt[:, :3, :3]) <= 0).any():
-        raise ValueError(f"{where}: field {prefix + 'RTs'!r} has a 3x3 part with non-positive determinant")
+    for key, check in VALUE_CHECKS.items():
+        if key in out and len(out[key]):
+            problem = check(out[key])
+            if problem:
+                raise ValueError(f"{where}: field {prefix + key!r} {problem}")
     return {k: torch.from_numpy(v.astype(np.int64) if k in ("class_ids", "handle_visibility") else v)
             for k, v in out.items()}
 
