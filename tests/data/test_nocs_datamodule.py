@@ -23,6 +23,7 @@ from fsnet.data.components.nocs_objects import (
 from fsnet.data.components.points import pixel_point
 from fsnet.data.nocs_datamodule import NocsDataModule, evenly_spaced, train_frame_subset
 from fsnet.formats.detections import Detection, load_detections, save_detections
+from fsnet.formats.nocs import IncompleteDatasetError, write_dataset_card
 from fsnet.utils.config import CONFIG_DIR
 from nocs_tiny import FRAMES
 
@@ -310,3 +311,19 @@ def test_module_argument_validation(tiny_nocs):
     with pytest.raises(RuntimeError, match="setup"):
         NocsDataModule(root).train_dataloader()
     assert FRAMES["train"]  # the tiny builder's layout is what these tests assume
+
+
+def test_an_interrupted_generation_is_refused_by_both_datamodules(tiny_copy):
+    from fsnet.data.nocs_frame_datamodule import NocsFrameDataModule
+
+    write_dataset_card(tiny_copy, {"generator": "fsnet-synth", "complete": False})
+    for dm in (module(tiny_copy), NocsFrameDataModule(tiny_copy, image_size=(64, 96), num_workers=0)):
+        with pytest.raises(IncompleteDatasetError, match="resume=true"):
+            dm.setup("fit")
+
+
+def test_object_samples_use_the_camera_of_the_dataset_card(tiny_copy):
+    camera = {"fx": 100.0, "fy": 90.0, "cx": 30.0, "cy": 20.0, "width": 64, "height": 48}
+    write_dataset_card(tiny_copy, {"generator": "fsnet-synth", "complete": True, "camera": camera})
+    ds = NocsObjectDataset(tiny_copy, "train", points=POINTS)
+    assert ds.K.tolist() == [[100.0, 0.0, 30.0], [0.0, 90.0, 20.0], [0.0, 0.0, 1.0]]

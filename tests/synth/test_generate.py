@@ -21,7 +21,7 @@ from synth_tiny import tiny
 
 from fsnet.cli.data import run_check
 from fsnet.constants import MEAN_SIZES_M, category_name
-from fsnet.formats.nocs import SUFFIXES, NocsLayout, check_frame
+from fsnet.formats.nocs import SUFFIXES, IncompleteDatasetError, NocsLayout, check_frame
 from fsnet.synth.config import CameraConfig, SynthConfig
 from fsnet.synth.generate import DatasetExistsError, frame_tasks, generate_dataset
 from fsnet.synth.render import Camera
@@ -124,7 +124,9 @@ def test_interrupted_run_leaves_no_complete_looking_frame_and_resumes(reference,
         generate_dataset(dataclasses.replace(cfg, root=str(out)))
     monkeypatch.setattr(os, "replace", real_replace)
 
-    layout = NocsLayout(out)
+    with pytest.raises(IncompleteDatasetError, match="resume=true"):
+        NocsLayout(out)  # readers refuse the partial folder
+    layout = NocsLayout(out, allow_incomplete=True)
     assert layout.dataset_card()["complete"] is False
     assert not (out / "Real" / "train_list.txt").exists()
     complete = [f"{split}/scene_{s}/{i:04d}" for split, s, i in frame_tasks(cfg)][:5]
@@ -259,6 +261,6 @@ def test_killed_process_resumes_to_identical_files(reference, tmp_path):
     assert not (out / "Real" / "test_list.txt").exists()  # killed before the end
     for path in out.rglob("*_label.pkl"):
         name = path.relative_to(out / "Real").as_posix()[: -len("_label.pkl")]
-        assert check_frame(NocsLayout(out).frame(name)).problems == []
+        assert check_frame(NocsLayout(out, allow_incomplete=True).frame(name)).problems == []
     generate_dataset(dataclasses.replace(cfg, root=str(out), resume=True))
     assert tree(out) == files

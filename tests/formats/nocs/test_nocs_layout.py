@@ -10,8 +10,8 @@ import shutil
 import numpy as np
 import pytest
 
-from fsnet.constants import MASK_BACKGROUND
-from fsnet.formats.nocs import MetaEntry, NocsFrame, NocsLayout
+from fsnet.constants import MASK_BACKGROUND, NOCS_REAL_INTRINSICS
+from fsnet.formats.nocs import IncompleteDatasetError, MetaEntry, NocsFrame, NocsLayout, write_dataset_card
 from fsnet.utils.safe_pickle import UnsafePickleError
 from nocs_tiny import FRAMES, H, W, make_frame, model_extents
 
@@ -145,3 +145,27 @@ def test_layout_errors_name_the_path(tmp_path, tiny_copy):
         layout.model_path("train", "../x")
     with pytest.raises(FileNotFoundError, match=r"0000_depth\.png: file missing"):
         NocsFrame(tmp_path / "0000").load_depth()
+
+
+def test_an_interrupted_generation_is_refused_with_the_resume_hint(tiny_copy):
+    write_dataset_card(tiny_copy, {"generator": "fsnet-synth", "complete": False})
+    with pytest.raises(IncompleteDatasetError, match=rf"dataset_card.json: \"complete\": false.*"
+                                                     rf"fsnet-synth root={tiny_copy} resume=true"):
+        NocsLayout(tiny_copy)
+    layout = NocsLayout(tiny_copy, allow_incomplete=True)  # what tools inspecting partial folders use
+    assert len(layout.split_frames("train")) == 2
+    write_dataset_card(tiny_copy, {"generator": "fsnet-synth", "complete": True})
+    NocsLayout(tiny_copy).require_complete()
+
+
+def test_intrinsics_come_from_the_card_else_nocs_real(tiny_copy):
+    nocs_real = {k: NOCS_REAL_INTRINSICS[k] for k in ("fx", "fy", "cx", "cy")}
+    assert NocsLayout(tiny_copy).intrinsics() == nocs_real  # no card: NOCS-REAL
+    camera = {"fx": 150.0, "fy": 151.0, "cx": 80.0, "cy": 60.0, "width": 160, "height": 120}
+    write_dataset_card(tiny_copy, {"camera": camera})  # what fsnet-synth writes
+    assert NocsLayout(tiny_copy).intrinsics() == {"fx": 150.0, "fy": 151.0, "cx": 80.0, "cy": 60.0}
+    write_dataset_card(tiny_copy, {"camera": camera, "intrinsics": {"fx": 1, "fy": 2, "cx": 3, "cy": 4}})
+    assert NocsLayout(tiny_copy).intrinsics() == {"fx": 1.0, "fy": 2.0, "cx": 3.0, "cy": 4.0}
+    write_dataset_card(tiny_copy, {"camera": {"fx": 150.0}})
+    with pytest.raises(ValueError, match=r"dataset_card.json: 'camera' must hold numbers fx, fy, cx, cy"):
+        NocsLayout(tiny_copy).intrinsics()

@@ -25,7 +25,6 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from fsnet.constants import NOCS_REAL_INTRINSICS
 from fsnet.data.components.augment import AugmentConfig, augment_batch
 from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
 from fsnet.formats.detections import Detection
@@ -65,17 +64,15 @@ SAMPLE_SPEC: dict[str, tuple[tuple[int | str, ...], torch.dtype]] = {
 
 def resolve_intrinsics(layout: NocsLayout,
                        intrinsics: Mapping[str, float] | torch.Tensor | None) -> torch.Tensor:
-    """(3, 3) float64 intrinsics: the given ones, else ``intrinsics`` of the dataset card, else NOCS-REAL.
+    """(3, 3) float64 intrinsics: the given ones, else the dataset's (:meth:`NocsLayout.intrinsics`: its card's,
+    else NOCS-REAL's).
 
     Args:
-        layout: the dataset (its ``dataset_card.json`` may hold ``"intrinsics": {fx, fy, cx, cy}``).
+        layout: the dataset.
         intrinsics: a mapping with fx, fy, cx, cy, a (3, 3) matrix, or None.
     """
     if intrinsics is None:
-        card = layout.dataset_card() or {}
-        params = card.get("intrinsics") if isinstance(card, Mapping) else None
-        return intrinsics_from_dict(params if isinstance(params, Mapping) else NOCS_REAL_INTRINSICS,
-                                    dtype=torch.float64)
+        return intrinsics_from_dict(layout.intrinsics(), dtype=torch.float64)
     if isinstance(intrinsics, Mapping):
         return intrinsics_from_dict(intrinsics, dtype=torch.float64)
     K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))

@@ -23,11 +23,13 @@ from fsnet.formats.nocs.labels import (
 )
 from fsnet.formats.nocs.layout import (
     DATASET_CARD,
+    INTRINSICS_KEYS,
     MODELS_DIR,
     REQUIRED_FILES,
     SPLITS,
     SUBSET_DIR,
     SUFFIXES,
+    IncompleteDatasetError,
     NocsFrame,
     NocsLayout,
     check_split,

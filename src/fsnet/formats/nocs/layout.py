@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fsnet.constants import NOCS_REAL_INTRINSICS
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, load_png
 from fsnet.formats.nocs.coord import decode_coord
 from fsnet.formats.nocs.labels import complete_label, label_problems
@@ -39,6 +40,7 @@ SUBSET_DIR = "Real"
 MODELS_DIR = "obj_models"
 """Folder under the dataset root holding the models."""
 DATASET_CARD = "dataset_card.json"
+INTRINSICS_KEYS: tuple[str, ...] = ("fx", "fy", "cx", "cy")
 
 SUFFIXES: dict[str, str] = {
     "color": "_color.png",
@@ -171,17 +173,25 @@ def relative_frame_parts(name: str, where: str) -> tuple[str, ...]:
     return pure.parts
 
 
+class IncompleteDatasetError(ValueError):
+    """The dataset card says the generation of the folder did not finish (``"complete": false``)."""
+
+
 class NocsLayout:
     """A dataset folder in the NOCS layout (NOCS-REAL or the project's synthetic data).
 
     Args:
         root: the folder holding ``Real/`` and ``obj_models/``.
+        allow_incomplete: accept a folder whose generation did not finish (see :meth:`require_complete`);
+            only for the generator resuming it and for tools that inspect partial folders.
 
     Raises:
         FileNotFoundError: ``root`` or ``root/Real`` does not exist.
+        IncompleteDatasetError: the generation of the folder did not finish (unless ``allow_incomplete``).
+        ValueError: ``dataset_card.json`` is not valid JSON.
     """
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, allow_incomplete: bool = False):
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"{self.root}: dataset root not found (expected a folder holding "
@@ -191,6 +201,8 @@ class NocsLayout:
             raise FileNotFoundError(f"{self.real_dir}: missing; expected the NOCS layout "
                                     f"ROOT/{SUBSET_DIR}/{{train,test}}/scene_K/NNNN_*.png")
         self._extents: dict[tuple[str, str], np.ndarray] = {}
+        if not allow_incomplete:
+            self.require_complete()
 
     def __repr__(self) -> str:
         return f"NocsLayout({str(self.root)!r})"
@@ -269,6 +281,42 @@ class NocsLayout:
             return json.loads(path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ValueError(f"{path}: not valid JSON ({err})") from None
+
+    def require_complete(self) -> None:
+        """Refuse a folder whose generation was interrupted: its card says ``"complete": false``.
+
+        Such a folder has frames without split lists (or lists of another run), so reading it would train or
+        evaluate on part of a dataset without saying so. NOCS-REAL has no card and is complete.
+
+        Raises:
+            IncompleteDatasetError: the card says ``"complete": false``; the message says how to finish it.
+            ValueError: the card is not valid JSON.
+        """
+        card = self.dataset_card()
+        if isinstance(card, dict) and card.get("complete") is False:
+            raise IncompleteDatasetError(
+                f"{self.root / DATASET_CARD}: \"complete\": false, the generation of this dataset was "
+                f"interrupted (or is still running); finish it with `fsnet-synth root={self.root} resume=true` "
+                f"and the settings of the first run, or start over with `fsnet-synth root={self.root} "
+                f"overwrite=true`")
+
+    def intrinsics(self) -> dict[str, float]:
+        """The camera's ``{fx, fy, cx, cy}`` (pixels): the card's ``intrinsics``, else its ``camera`` (what
+        fsnet-synth writes), else NOCS-REAL's.
+
+        Raises:
+            ValueError: the card's entry lacks one of fx, fy, cx, cy or holds a non-number.
+        """
+        card = self.dataset_card()
+        for key in ("intrinsics", "camera"):
+            entry = card.get(key) if isinstance(card, dict) else None
+            if isinstance(entry, dict):
+                try:
+                    return {k: float(entry[k]) for k in INTRINSICS_KEYS}
+                except (KeyError, TypeError, ValueError):
+                    raise ValueError(f"{self.root / DATASET_CARD}: {key!r} must hold numbers "
+                                     f"{', '.join(INTRINSICS_KEYS)}, got {entry!r}") from None
+        return {k: float(NOCS_REAL_INTRINSICS[k]) for k in INTRINSICS_KEYS}
 
 
 def frame_name(split: str, scene: int, index: int) -> str:
