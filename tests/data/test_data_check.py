@@ -8,16 +8,19 @@ import pickle
 import cv2
 import numpy as np
 import pytest
-from nocs_tiny import H, W
 
 from fsnet.cli.data import main
+from fsnet.formats.nocs import write_dataset_card
 from fsnet.utils.safe_pickle import safe_load
+from nocs_tiny import H, W
 
 FRAME = "Real/train/scene_1/0000"
 
 
 def _check(root, capsys, *args):
-    code = main(["check", str(root), "--no-progress", *args])
+    """``fsnet-data check`` without the geometric check: the tiny folder's depth and NOCS map are random
+    noise, so only its files and their agreement are checked here (geometry: test_nocs_geometry_check.py)."""
+    code = main(["check", str(root), "--no-progress", "--no-geometry", *args])
     return code, capsys.readouterr().out
 
 
@@ -150,6 +153,14 @@ def test_missing_root_list_and_frames(tmp_path, tiny_copy, capsys):
     assert missing[0] in out and all(line in out.splitlines() for line in missing)
     assert f"{tiny_copy / 'Real/test_list.txt'}: frame test/scene_1/0000 listed twice" in out.splitlines()
     assert out.splitlines()[-1] == "6 problems"
+
+
+def test_an_interrupted_generation_is_a_problem_with_the_resume_hint(tiny_copy, capsys):
+    write_dataset_card(tiny_copy, {"generator": "fsnet-synth", "complete": False})
+    code, out = _check(tiny_copy, capsys)
+    assert code == 1
+    assert f'{tiny_copy / "dataset_card.json"}: "complete": false' in out and "resume=true" in out
+    assert out.splitlines()[-1] == "1 problem"  # the frames written so far are still checked
 
 
 def test_bbox_tolerance_option(tiny_copy, capsys):

@@ -49,6 +49,8 @@ def test_layout_passes_the_checker_and_card_counts_match(reference):
     out = io.StringIO()
     assert run_check(root, progress=False, out=out) == 0, out.getvalue()
     assert "no problems" in out.getvalue()
+    for split in ("train", "test"):  # label poses agree with depth and NOCS map under the sensor noise
+        assert f"  {split}: label poses compared with the depth on 4 frames" in out.getvalue()
     layout = NocsLayout(root)
     card = layout.dataset_card()
     assert card["generator"] == "fsnet-synth" and card["complete"] and card["seed"] == cfg.seed

@@ -4,6 +4,7 @@ Examples::
 
     fsnet-data check data/NOCS                   # every frame of train and test
     fsnet-data check data/NOCS --split test
+    fsnet-data check data/NOCS --geometry-frames 0   # depth vs labels on every frame (default: a sample)
     fsnet-data preview data/NOCS --split test --frames 0 1 2 --out previews/
     fsnet-data samples data/NOCS --out previews/ --n 6   # training point samples before/after deformation
 """
@@ -26,9 +27,11 @@ from fsnet.formats.nocs import (
     DEFAULT_BBOX_TOL_PX,
     DEFAULT_ROT_TOL,
     SPLITS,
+    GeometryTolerances,
     NocsFrame,
     NocsLayout,
     check_frame,
+    geometry_problems,
 )
 from fsnet.utils.atomic import atomic_write_bytes
 
@@ -40,9 +43,23 @@ def _splits(choice: str) -> tuple[str, ...]:
 # --------------------------------------------------------------------------------------------- check
 
 
+DEFAULT_GEOMETRY_FRAMES = 20
+"""Frames per split whose labels ``fsnet-data check`` compares with the depth by default (a sample: reading
+every depth and NOCS map of NOCS-REAL takes minutes)."""
+
+
+def geometry_sample(n_frames: int, k: int) -> list[int]:
+    """Indices of ``k`` frames spread evenly over ``n_frames`` (first and last included; all when ``k`` is 0
+    or at least ``n_frames``), so that every part of a split is sampled and runs repeat."""
+    if k <= 0 or k >= n_frames:
+        return list(range(n_frames))
+    return sorted(set(np.linspace(0, n_frames - 1, k).round().astype(int).tolist()))
+
+
 def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int = DEFAULT_BBOX_TOL_PX,
               rot_tol: float = DEFAULT_ROT_TOL, progress: bool | None = None,
-              out: TextIO | None = None) -> int:
+              out: TextIO | None = None, geometry_frames: int | None = DEFAULT_GEOMETRY_FRAMES,
+              geometry_tol: GeometryTolerances | None = None) -> int:
     """Check a NOCS-layout folder and print one ``<file>: <what is wrong>`` line per problem and a summary.
 
     Args:
@@ -52,11 +69,16 @@ def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int 
         rot_tol: tolerance of the rotation checks.
         progress: show a tqdm bar on stderr (None: only on a terminal).
         out: where to print (default stdout).
+        geometry_frames: frames per split (spread evenly) whose label poses are compared with the depth,
+            the NOCS map and the model extents (:mod:`fsnet.formats.nocs.geometry_check`); 0 = every
+            frame, None = no geometric check.
+        geometry_tol: its tolerances (default :class:`GeometryTolerances`).
 
     Returns:
         1 when any problem was found, 0 otherwise.
     """
     out = out if out is not None else sys.stdout
+    geometry_tol = geometry_tol if geometry_tol is not None else GeometryTolerances()
     problems = 0
 
     def emit(line: str) -> None:
@@ -66,13 +88,15 @@ def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int 
 
     summaries = []
     try:
-        layout = NocsLayout(root)
+        layout = NocsLayout(root, allow_incomplete=True)  # reported below, with the frames checked anyway
     except FileNotFoundError as err:
         emit(str(err))
         layout = None
     if layout is not None:
+        intrinsics = None
         try:
-            layout.dataset_card()
+            layout.require_complete()
+            intrinsics = layout.intrinsics()
         except ValueError as err:
             emit(str(err))
         for split in splits:
@@ -88,8 +112,11 @@ def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int 
             seen: set[str] = set()
             counts = np.zeros(NUM_CATEGORIES, dtype=np.int64)
             with_coord = 0
-            for frame in tqdm(frames, desc=f"check {split}", unit="frame", file=sys.stderr,
-                              disable=None if progress is None else not progress, leave=False):
+            to_measure = set() if geometry_frames is None or intrinsics is None else \
+                set(geometry_sample(len(frames), geometry_frames))
+            measured = 0
+            for index, frame in enumerate(tqdm(frames, desc=f"check {split}", unit="frame", file=sys.stderr,
+                                               disable=None if progress is None else not progress, leave=False)):
                 if frame.name in seen:
                     emit(f"{where}: frame {frame.name} listed twice")
                     continue
@@ -97,11 +124,17 @@ def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int 
                 result = check_frame(frame, bbox_tol=bbox_tol, rot_tol=rot_tol)
                 for line in result.problems:
                     emit(line)
+                if index in to_measure and not result.problems:  # a broken frame has nothing to measure
+                    for line in geometry_problems(frame, intrinsics, geometry_tol):
+                        emit(line)
+                    measured += 1
                 counts += result.class_counts
                 with_coord += result.has_coord
             per_class = ", ".join(f"{name} {n}" for name, n in zip(CATEGORIES, counts.tolist(), strict=True))
             summaries.append(f"  {split}: {len(seen)} frames ({with_coord} with a NOCS map), "
                              f"{int(counts.sum())} labelled instances: {per_class}")
+            if to_measure:
+                summaries.append(f"  {split}: label poses compared with the depth on {measured} frames")
     print(f"checked {root} ({', '.join(splits)})", file=out)
     for line in summaries:
         print(line, file=out)
@@ -334,15 +367,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check", help="verify every frame of a NOCS-layout folder",
                            description="Verify files, image sizes and dtypes, masks against meta, labels "
-                           "against masks, and that the models exist. Prints one '<file>: <problem>' line "
-                           f"per problem and a summary; exits 1 on problems. Also reads {DATASET_CARD} "
-                           "if present.")
+                           "against masks, that the models exist and (--geometry, on a sample of frames) that "
+                           "the label poses put the depth where the NOCS map and the model extents say. "
+                           "Prints one '<file>: <problem>' line per problem and a summary; exits 1 on "
+                           f"problems. Also reads {DATASET_CARD} if present (intrinsics; a generation that "
+                           "did not finish is a problem).")
     check.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
     check.add_argument("--split", choices=(*SPLITS, "all"), default="all")
     check.add_argument("--bbox-tol", type=int, default=DEFAULT_BBOX_TOL_PX,
                        help="pixels a label box may differ from its mask's extent (default %(default)s)")
     check.add_argument("--rot-tol", type=float, default=DEFAULT_ROT_TOL,
                        help="tolerance of |R^T R - I| and |det R - 1| (default %(default)s)")
+    check.add_argument("--geometry", action=argparse.BooleanOptionalAction, default=True,
+                       help="compare the label poses with the depth, the NOCS map and the model extents "
+                       "(default: on, for --geometry-frames frames per split)")
+    check.add_argument("--geometry-frames", type=int, default=DEFAULT_GEOMETRY_FRAMES, metavar="N",
+                       help="frames per split, spread evenly, for --geometry; 0 = every frame "
+                       "(default %(default)s)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
     preview = sub.add_parser("preview", help="write colour | depth | mask | NOCS previews of some frames")
     preview.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
@@ -366,11 +407,13 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``fsnet-data``; returns the exit code (2 on usage errors)."""
     args = build_parser().parse_args(argv)
     if args.command == "check":
-        if args.bbox_tol < 0 or args.rot_tol <= 0:
-            print("fsnet-data: error: --bbox-tol must be >= 0 and --rot-tol > 0", file=sys.stderr)
+        if args.bbox_tol < 0 or args.rot_tol <= 0 or args.geometry_frames < 0:
+            print("fsnet-data: error: --bbox-tol and --geometry-frames must be >= 0 and --rot-tol > 0",
+                  file=sys.stderr)
             return 2
         return run_check(args.root, _splits(args.split), args.bbox_tol, args.rot_tol,
-                         progress=False if args.no_progress else None)
+                         progress=False if args.no_progress else None,
+                         geometry_frames=args.geometry_frames if args.geometry else None)
     try:
         if args.command == "samples":
             print(run_samples(args.root, args.out, args.n, args.seed))

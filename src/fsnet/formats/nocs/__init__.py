@@ -6,11 +6,19 @@
 - :mod:`.labels`: the label pickles (``NNNN_label.pkl``): keys, dtypes, checks, completion;
 - :mod:`.obj`: the normalised models (``obj_models/real_{split}/*.obj``);
 - :mod:`.check`: checking a frame (``fsnet-data check``);
+- :mod:`.geometry_check`: checking a frame's label poses against its depth, NOCS map and models;
 - :mod:`.writer`: writing frames, split lists and the dataset card.
 """
 
 from fsnet.formats.nocs.check import DEFAULT_BBOX_TOL_PX, FrameCheck, check_frame, consistency_problems
 from fsnet.formats.nocs.coord import decode_coord, encode_coord
+from fsnet.formats.nocs.geometry_check import (
+    GeometryTolerances,
+    InstanceGeometry,
+    compare_with_pose,
+    geometry_problems,
+    measure_frame,
+)
 from fsnet.formats.nocs.labels import (
     DEFAULT_ROT_TOL,
     LABEL_BASE_KEYS,
