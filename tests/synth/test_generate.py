@@ -23,7 +23,8 @@ from fsnet.cli.data import run_check
 from fsnet.constants import MEAN_SIZES_M, category_name
 from fsnet.formats.nocs import SUFFIXES, IncompleteDatasetError, NocsLayout, check_frame
 from fsnet.synth.config import CameraConfig, SynthConfig
-from fsnet.synth.generate import DatasetExistsError, frame_tasks, generate_dataset
+from fsnet.synth.generate import frame_tasks, generate_dataset
+from fsnet.synth.refusal import DatasetExistsError
 from fsnet.synth.render import Camera
 from fsnet.synth.sensor import noise_sigma_mm
 

@@ -28,7 +28,8 @@ def main(cfg: DictConfig) -> None:
     """Generate the dataset the composed config describes; exits with status 1 when it refuses."""
     # Imported here so that `fsnet-synth --help` stays fast.
     from fsnet.formats.nocs import NocsLayout
-    from fsnet.synth.generate import DatasetExistsError, generate_dataset
+    from fsnet.synth.generate import generate_dataset
+    from fsnet.synth.refusal import DatasetExistsError
 
     start = time.perf_counter()
     try:

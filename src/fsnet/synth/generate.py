@@ -45,6 +45,7 @@ from fsnet.formats.nocs import (
 )
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameSummary, FrameWorker
+from fsnet.synth.refusal import DatasetExistsError, Fix
 from fsnet.synth.shape_library import ShapeLibrary, export_obj
 from fsnet.utils.atomic import TEMP_GLOB
 
@@ -53,10 +54,6 @@ log = logging.getLogger(__name__)
 GENERATOR = "fsnet-synth"
 FORMAT_VERSION = 1
 """Bumped whenever the same config would give different files."""
-
-
-class DatasetExistsError(FileExistsError):
-    """The output folder already holds data and the config does not allow touching it."""
 
 
 # --------------------------------------------------------------------------------------------- planning
@@ -166,7 +163,7 @@ def _remove_temp_files(root: Path) -> int:
 def _prepare_root(root: Path, cfg: SynthConfig) -> None:
     """Refuse, clear (overwrite) or accept (fresh, resume) the output folder; see :func:`generate_dataset`."""
     if root.exists() and not root.is_dir():
-        raise DatasetExistsError(f"{root}: exists and is not a folder; choose another root=")
+        raise DatasetExistsError(root, f"{root}: exists and is not a folder", [Fix.OTHER_ROOT])
     entries = sorted(p.name for p in root.iterdir()) if root.is_dir() else []
     if not entries:
         return
@@ -177,31 +174,30 @@ def _prepare_root(root: Path, cfg: SynthConfig) -> None:
     if cfg.overwrite:
         if ours_layout and not ours:
             raise DatasetExistsError(
-                f"{root} holds data that fsnet-synth did not write (no {DATASET_CARD} from it: {listing}); "
-                f"refusing to delete it even with overwrite=true. Remove it yourself or choose another root=")
+                root, f"{root} holds data that fsnet-synth did not write (no {DATASET_CARD} from it: {listing}); "
+                f"refusing to delete it even with overwrite=true", [Fix.REMOVE, Fix.OTHER_ROOT])
         log.info("overwrite=true: removing the previous dataset in %s", root)
         _remove_generated(root)
         return
     if cfg.resume:
         if not ours:
-            raise DatasetExistsError(f"{root} is not empty ({listing}) but holds no {DATASET_CARD} written "
-                                     f"by fsnet-synth: nothing to resume; choose another root= or remove it")
+            raise DatasetExistsError(root, f"{root} is not empty ({listing}) but holds no {DATASET_CARD} "
+                                     f"written by fsnet-synth: nothing to resume", [Fix.OTHER_ROOT, Fix.REMOVE])
         diffs = _config_differences(card.get("config"), cfg.identity())
         for key, now in (("format_version", FORMAT_VERSION), ("fsnet_version", _fsnet_version())):
             if card.get(key) != now:
                 diffs.append(f"{key}: {card.get(key)!r} -> {now!r}")
         if diffs:
             raise DatasetExistsError(
-                f"{root} was generated with a different config, so resume=true would mix two datasets: "
-                + "; ".join(diffs[:10]) + ("; ..." if len(diffs) > 10 else "")
-                + ". Use the same config to resume, or overwrite=true to start over")
+                root, f"{root} was generated with a different config, so resume=true would mix two datasets: "
+                + "; ".join(diffs[:10]) + ("; ..." if len(diffs) > 10 else ""), [Fix.SAME_CONFIG, Fix.OVERWRITE])
         removed = _remove_temp_files(root)
         if removed:
             log.info("resume: removed %d temporary file(s) of the interrupted run", removed)
         return
-    raise DatasetExistsError(
-        f"{root} already exists and is not empty ({listing}). Pass overwrite=true to regenerate it, "
-        f"resume=true to complete an interrupted run with the same config, or choose another root=")
+    # Resuming needs a folder fsnet-synth wrote; only then is it worth suggesting.
+    raise DatasetExistsError(root, f"{root} already exists and is not empty ({listing})",
+                             [Fix.OVERWRITE, Fix.RESUME, Fix.OTHER_ROOT] if ours else [Fix.OVERWRITE, Fix.OTHER_ROOT])
 
 
 def _card(cfg: SynthConfig, library: ShapeLibrary,
