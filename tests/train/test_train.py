@@ -173,12 +173,16 @@ def test_installed_commands_find_their_configs_from_any_directory(tmp_path: Path
 def test_train_generates_missing_synthetic_data_and_says_so(tmp_path: Path):
     bin_dir = Path(sys.executable).parent
     root = tmp_path / "generated"
-    items = ("train_frames=4", "test_frames=2", "frames_per_scene=2", "camera.width=160", "camera.height=120",
+    # The fewest frames that still give a training batch (2 train frames hold >= 2 objects) and a test frame.
+    items = ("train_frames=2", "test_frames=1", "frames_per_scene=1", "camera.width=160", "camera.height=120",
              "workers=1", "models.train_per_category=1", "models.test_per_category=1")
     synth = "synth_overrides=[" + ",".join(f"'{item}'" for item in items) + "]"
+    # kernel_backend=torch: a fresh process would otherwise (re)build the native kernel, minutes on a busy
+    # machine when another checkout's build replaced the cached one; the kernels are tested in tests/ops.
     proc = subprocess.run([str(bin_dir / "fsnet-train"), f"data.root={root}", synth, "model=fsnet_tiny",
-                           "debug=fdr", "data.num_workers=0", "data.batch_size=2", "data.train_points.n_points=128",
-                           "data.train_points.min_object_points=5", f"paths.log_dir={tmp_path / 'logs'}"],
+                           "model.net.kernel_backend=torch", "debug=fdr", "data.num_workers=0", "data.batch_size=2",
+                           "data.train_points.n_points=128", "data.train_points.min_object_points=5",
+                           f"paths.log_dir={tmp_path / 'logs'}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "is missing; generating the synthetic default" in proc.stderr
