@@ -28,6 +28,7 @@ from fsnet.formats.nocs import (
     DEFAULT_ROT_TOL,
     SPLITS,
     GeometryTolerances,
+    IncompleteDatasetError,
     NocsFrame,
     NocsLayout,
     check_frame,
@@ -93,12 +94,20 @@ def run_check(root: str | Path, splits: tuple[str, ...] = SPLITS, bbox_tol: int 
         emit(str(err))
         layout = None
     if layout is not None:
-        intrinsics = None
+        intrinsics = None  # unknown: no geometric check
         try:
-            layout.require_complete()
-            intrinsics = layout.intrinsics()
+            layout.dataset_card()
         except ValueError as err:
             emit(str(err))
+        else:
+            try:
+                layout.require_complete()
+            except IncompleteDatasetError as err:
+                emit(str(err))
+            try:
+                intrinsics = layout.intrinsics()
+            except ValueError as err:
+                emit(str(err))
         for split in splits:
             try:
                 frames = layout.split_frames(split)

@@ -13,7 +13,7 @@ import pytest
 
 from fsnet.cli.data import main
 from fsnet.constants import CATEGORY_ID, MASK_BACKGROUND, NOCS_REAL_INTRINSICS
-from fsnet.formats.nocs import GeometryTolerances, NocsLayout, measure_frame
+from fsnet.formats.nocs import GeometryTolerances, NocsLayout, measure_frame, write_dataset_card
 
 H, W = 480, 640  # NOCS-REAL's camera; the folder has no dataset card, so the reader assumes it
 # model name -> (category, metric bounding-box extents in metres, as NOCS-REAL's <model>.txt holds them)
@@ -180,6 +180,16 @@ def test_a_wrong_pose_names_the_frame_and_instance(broken, capsys, edit, expecte
     for what in expected:  # the NOCS-map distance always; the box test too where the points leave the box
         assert any(what in line for line in lines), out
     assert _check(broken, capsys, "--no-geometry")[0] == 0  # nothing else is wrong with the files
+
+
+def test_bad_camera_entries_are_reported_and_an_incomplete_folder_is_still_measured(broken, capsys):
+    write_dataset_card(broken, {"complete": False, "camera": {"fx": 591.0}})
+    code, out = _check(broken, capsys)
+    assert code == 1 and "'camera' must hold numbers fx, fy, cx, cy" in out and "label poses" not in out
+    write_dataset_card(broken, {"complete": False})
+    _edit_label(broken, 1, translations=lambda t: t + np.float32([0.5, 0, 0]))
+    code, out = _check(broken, capsys, "--split", "train")
+    assert '"complete": false' in out and f"{broken / FRAME}_label.pkl: instance 2 (laptop)" in out
 
 
 def test_geometry_frames_samples_evenly_and_zero_means_all(broken, capsys):
