@@ -40,6 +40,8 @@ NOCS_REAL_INTRINSICS: dict[str, float] = {
     "height": 480,
 }
 """Pinhole camera of NOCS-REAL (pixels)."""
+INTRINSICS_KEYS: tuple[str, ...] = ("fx", "fy", "cx", "cy")
+"""The pinhole parameters (pixels) of an intrinsics mapping such as :data:`NOCS_REAL_INTRINSICS`."""
 
 DEPTH_UNIT_M: float = 0.001
 """NOCS depth PNGs are uint16 millimetres."""

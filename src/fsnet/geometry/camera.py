@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
+from fsnet.constants import DEPTH_UNIT_M, INTRINSICS_KEYS, NOCS_REAL_INTRINSICS
 from fsnet.geometry.checks import check_intrinsics, check_vectors
 
 ArrayLike = np.ndarray | torch.Tensor
@@ -63,7 +63,7 @@ def intrinsics_from_dict(params: Mapping[str, float], dtype: torch.dtype | None 
         >>> intrinsics_from_dict({"fx": 500.0, "fy": 400.0, "cx": 320.0, "cy": 240.0})[1].tolist()
         [0.0, 400.0, 240.0]
     """
-    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in params]
+    missing = [k for k in INTRINSICS_KEYS if k not in params]
     if missing:
         raise ValueError(f"intrinsics dict: missing keys {missing}; got keys {sorted(params)}")
     return intrinsics_matrix(params["fx"], params["fy"], params["cx"], params["cy"], dtype=dtype,

@@ -31,7 +31,6 @@ from fsnet.formats.nocs.labels import (
 )
 from fsnet.formats.nocs.layout import (
     DATASET_CARD,
-    INTRINSICS_KEYS,
     MODELS_DIR,
     REQUIRED_FILES,
     SPLITS,

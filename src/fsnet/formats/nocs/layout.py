@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from fsnet.constants import NOCS_REAL_INTRINSICS
+from fsnet.constants import INTRINSICS_KEYS, NOCS_REAL_INTRINSICS
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, load_png
 from fsnet.formats.nocs.coord import decode_coord
 from fsnet.formats.nocs.labels import complete_label, label_problems
@@ -40,7 +40,6 @@ SUBSET_DIR = "Real"
 MODELS_DIR = "obj_models"
 """Folder under the dataset root holding the models."""
 DATASET_CARD = "dataset_card.json"
-INTRINSICS_KEYS: tuple[str, ...] = ("fx", "fy", "cx", "cy")
 
 SUFFIXES: dict[str, str] = {
     "color": "_color.png",
