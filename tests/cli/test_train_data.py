@@ -61,3 +61,19 @@ def test_an_interrupted_generation_is_completed_and_a_complete_one_left_alone(tm
 def test_the_datamodule_gets_no_generation_settings():
     cfg = compose_config("train", [])
     assert "generate" in cfg.data and "generate" not in train_cli.datamodule_config(cfg)
+
+
+def test_generator_refusals_are_worded_for_fsnet_train(tmp_path, monkeypatch):
+    from fsnet.synth.refusal import DatasetExistsError, Fix
+
+    def refuse(cfg):
+        raise DatasetExistsError(tmp_path, "holds an interrupted run of another config", (Fix.SAME_CONFIG,
+                                                                                         Fix.OVERWRITE))
+
+    monkeypatch.setattr("fsnet.synth.generate.generate_dataset", refuse)
+    cfg = compose_config("train", [f"data.root={tmp_path / 'absent'}"])
+    with pytest.raises(FileExistsError) as info:
+        train_cli.ensure_data(cfg)
+    message = str(info.value)
+    assert "data.generate settings" in message and "delete the folder" in message
+    assert "overwrite=true" not in message and "resume=true" not in message

@@ -52,7 +52,7 @@ def test_resuming_with_another_config_is_worded_for_each_command(tmp_path):
     assert "would mix two datasets" in str(err)
     assert str(err).endswith("Use the same config to resume or pass overwrite=true to regenerate it")
     assert err.worded("fsnet-train").endswith(
-        "Use the synth_preset and synth_overrides the folder was generated with or delete the folder")
+        "Use the data.generate settings the folder was generated with or delete the folder")
 
 
 def test_the_error_survives_pickling_and_refuses_unknown_commands(tmp_path):

@@ -76,8 +76,14 @@ def ensure_data(cfg: DictConfig) -> None:
     what = "completing the interrupted generation of" if resume else "generating"
     print(f"fsnet-train: {root}: {what} the synthetic default (fsnet-synth +preset={generate.preset})",
           file=sys.stderr)
-    generate_dataset(compose_app_config("synth", [f"+preset={generate.preset}", f"root={root}",
-                                                  f"resume={str(resume).lower()}", *generate.get("overrides", [])]))
+    from fsnet.synth.refusal import DatasetExistsError
+
+    try:
+        generate_dataset(compose_app_config("synth", [f"+preset={generate.preset}", f"root={root}",
+                                                      f"resume={str(resume).lower()}",
+                                                      *generate.get("overrides", [])]))
+    except DatasetExistsError as err:  # worded in fsnet-train's terms, not fsnet-synth's options
+        raise FileExistsError(err.worded("fsnet-train")) from None
 
 
 def datamodule_config(cfg: DictConfig) -> dict[str, Any]:

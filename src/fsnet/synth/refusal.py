@@ -42,7 +42,7 @@ WORDINGS: dict[str, dict[Fix, str]] = {
         Fix.OVERWRITE: "delete the folder",
         Fix.RESUME: "complete the interrupted generation with `fsnet-synth root={root} resume=true` and the "
                     "settings it was started with",
-        Fix.SAME_CONFIG: "use the synth_preset and synth_overrides the folder was generated with",
+        Fix.SAME_CONFIG: "use the data.generate settings the folder was generated with",
         Fix.OTHER_ROOT: "point data.root elsewhere",
         Fix.REMOVE: "remove it yourself",
     },
