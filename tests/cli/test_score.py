@@ -38,17 +38,25 @@ def test_pickle_folder_and_json_agree_with_reference(tmp_path, images, capsys):
     table = capsys.readouterr().out
     assert main([str(tmp_path / "all.json"), "--out", str(tmp_path / "b.json")]) == 0
     a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
-    assert a["headline"] == b["headline"] and a["iou_mode"] == "nocs_legacy" and a["num_images"] == 10
+    assert a == b and list(a) == ["num_images", "pose"] and a["num_images"] == 10
+    assert list(a["pose"]) == ["nocs_legacy", "exact"]  # the default modes, in this order
+    legacy = a["pose"]["nocs_legacy"]
     ref = evaluate_reference(images)
-    assert a["headline"]["IoU50"]["mean"] == pytest.approx(ref["iou_ap"][-1, 50], abs=1e-6)
-    assert a["headline"]["10deg5cm"]["camera"] == pytest.approx(ref["pose_ap"][2, 10, 10], abs=1e-6)
-    assert len(a["curves"]["iou"]["ap"]["mean"]) == 101
-    assert np.array(a["curves"]["pose"]["ap"]["mug"]).shape == (62, 22)
+    assert legacy["headline"]["IoU50"]["mean"] == pytest.approx(ref["iou_ap"][-1, 50], abs=1e-6)
+    assert legacy["headline"]["10deg5cm"]["camera"] == pytest.approx(ref["pose_ap"][2, 10, 10], abs=1e-6)
+    assert len(legacy["curves"]["iou"]["ap"]["mean"]) == 101
+    assert np.array(legacy["curves"]["pose"]["ap"]["mug"]).shape == (62, 22)
     for key in ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm"):
-        assert key in table and set(a["headline"][key]) == {"bottle", "bowl", "camera", "can", "laptop",
-                                                             "mug", "mean"}
-    mean_line = next(line for line in table.splitlines() if line.startswith("mean"))
-    assert f"{100 * a['headline']['IoU25']['mean']:.1f}" in mean_line
+        assert key in table and set(legacy["headline"][key]) == {"bottle", "bowl", "camera", "can", "laptop",
+                                                                  "mug", "mean"}
+    # One table per mode, in the document's order.
+    assert table.index("IoU mode nocs_legacy") < table.index("IoU mode exact")
+    mean_lines = [line for line in table.splitlines() if line.startswith("mean")]
+    assert len(mean_lines) == 2
+    for line, mode in zip(mean_lines, ("nocs_legacy", "exact"), strict=True):
+        assert f"{100 * a['pose'][mode]['headline']['IoU25']['mean']:.1f}" in line
+    exact_ref = evaluate_reference(images, iou_mode="exact")
+    assert a["pose"]["exact"]["headline"]["IoU75"]["mean"] == pytest.approx(exact_ref["iou_ap"][-1, 75], abs=1e-6)
 
 
 def test_iou_mode_flag_and_nan_as_null(tmp_path, images):
@@ -61,9 +69,12 @@ def test_iou_mode_flag_and_nan_as_null(tmp_path, images):
     out = tmp_path / "m.json"
     assert main([str(tmp_path / "r"), "--iou", "exact", "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
-    assert doc["iou_mode"] == "exact"
-    assert doc["headline"]["IoU25"]["bottle"] is None and doc["headline"]["IoU25"]["mean"] is None
+    assert list(doc["pose"]) == ["exact"]
+    headline = doc["pose"]["exact"]["headline"]
+    assert headline["IoU25"]["bottle"] is None and headline["IoU25"]["mean"] is None
     assert "NaN" not in out.read_text()
+    assert main([str(tmp_path / "r"), "--iou", "aabb", "exact", "aabb", "--out", str(out)]) == 0
+    assert list(json.loads(out.read_text())["pose"]) == ["aabb", "exact"]
 
 
 @pytest.mark.parametrize(
