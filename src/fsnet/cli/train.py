@@ -91,10 +91,34 @@ def datamodule_config(cfg: DictConfig) -> dict[str, Any]:
 TEST_CHECKPOINTS = ("best", "last")
 
 
+def resume_checkpoint(cfg: DictConfig) -> str | None:
+    """``ckpt_path``, with ``last`` meaning this run folder's ``last.ckpt`` when it exists (a requeued cluster job
+    resumes; a fresh one starts from scratch)."""
+    path = cfg.get("ckpt_path")
+    if path != "last":
+        return path
+    last = Path(cfg.callbacks.model_checkpoint.dirpath) / "last.ckpt"
+    return str(last) if last.is_file() else None
+
+
+def monitored_value(trainer) -> float | None:
+    """The best value of the checkpoint callback's monitored metric (what a Hydra sweeper optimises)."""
+    score = getattr(trainer.checkpoint_callback, "best_model_score", None)
+    return None if score is None else float(score)
+
+
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Fit (optionally resuming) and test; returns the module's last validation/test results."""
+    """Fit (optionally resuming) and test, then write the run's ``metrics.json``
+    (:mod:`fsnet.reporting.run_metrics`). Returns the module's last validation/test results and, under
+    ``"monitored"``, the best monitored validation value."""
+    import time
+
     import lightning as L
     from hydra.utils import instantiate
+
+    from fsnet.reporting.run_metrics import run_document, write_run_metrics
+
+    started = time.perf_counter()
 
     test_ckpt = cfg.get("test_ckpt", "best")
     if test_ckpt not in TEST_CHECKPOINTS:  # before the training, not after it
@@ -111,11 +135,25 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     if cfg.train:
-        trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
     if cfg.test:
-        trainer.test(model, datamodule=datamodule, ckpt_path=checkpoint_to_test(cfg, trainer), verbose=False)
+        tested = checkpoint_to_test(cfg, trainer)
+        trainer.test(model, datamodule=datamodule, ckpt_path=tested, verbose=False)
         print("\n" + model.format_results("test"))
-    return model.last_results
+        if trainer.is_global_zero:
+            resolved = {key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+                        for key, value in cfg.items() if key != "hydra"}  # hydra: only resolvable in the app
+            document = run_document(resolved, model, trainer, tested,
+                                    time.perf_counter() - started, overrides=task_overrides())
+            print(f"wrote {write_run_metrics(cfg.paths.output_dir, document)}")
+    return {**model.last_results, "monitored": monitored_value(trainer)}
+
+
+def task_overrides() -> list[str]:
+    """The command line's overrides inside a Hydra app (empty outside one: tests, notebooks)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
 def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
@@ -123,15 +161,16 @@ def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
     monitored metric (``test_ckpt=best``; the final weights when there is none) or the final weights
     (``test_ckpt=last``). None means the weights in memory, the final ones."""
     if not cfg.train:
-        return cfg.get("ckpt_path")
+        return resume_checkpoint(cfg)
     if cfg.get("test_ckpt", "best") == "last":
         return None
     return getattr(trainer.checkpoint_callback, "best_model_path", "") or None
 
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    train(cfg)
+def main(cfg: DictConfig) -> float | None:
+    """Returns the best monitored validation value, which Hydra sweepers (e.g. Optuna) optimise."""
+    return train(cfg)["monitored"]
 
 
 if __name__ == "__main__":

@@ -12,8 +12,10 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from fsnet.constants import CATEGORIES
 from fsnet.geometry.boxes import make_rt
 from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_table, headline
+from fsnet.metrics.reconstruction import ReconstructionError
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.prediction import predict_pose
 
@@ -51,10 +53,15 @@ class FSNetModule(L.LightningModule):
                                   for mode in EVAL_IOU_MODES})
             for stage in ("val", "test")
         })
+        self.reconstruction = nn.ModuleDict({stage: ReconstructionError(CATEGORIES) for stage in ("val", "test")})
         self._frames: dict[str, dict[int, dict[str, Any]]] = {"val": {}, "test": {}}
         self.dropped = {"train": 0, "val": 0, "test": 0}
         self.vis_batch: dict[str, Any] | None = None
         self.last_results: dict[str, dict[str, dict[str, float]]] = {}
+        self.last_metric_results: dict[str, dict[str, dict[str, torch.Tensor]]] = {}
+        """``{stage: {iou mode: NocsPoseMAP.compute()}}`` of the last evaluation (for metrics.json)."""
+        self.last_reconstruction: dict[str, dict[str, float | None]] = {}
+        self.last_num_frames: dict[str, int] = {}
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         mask = batch["labels"] == 1 if self.training and self.hparams.heads_on_gt_mask else None
@@ -92,6 +99,9 @@ class FSNetModule(L.LightningModule):
         pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method)
         rt = make_rt(pose["R"], pose["T"]).cpu().numpy()
         size = pose["size"].cpu().numpy()
+        has_target = batch["has_target"]
+        self.reconstruction[stage].update(outputs["recon"][has_target], batch["recon_target"][has_target],
+                                          batch["labels"][has_target] == 1, batch["category"][has_target])
         frames = self._frames[stage]
         for i, f in enumerate(batch["frame_index"].tolist()):
             entry = frames.setdefault(f, {"gt": batch["frame_gt"][i], "pred": defaultdict(list)})
@@ -117,13 +127,14 @@ class FSNetModule(L.LightningModule):
                  "scores": np.zeros(0)}
         preds = [{k: np.asarray(v) for k, v in e["pred"].items()} or empty for e in frames.values()]
         targets = [e["gt"] for e in frames.values()]
-        results = {}
+        results, raw = {}, {}
         for mode, metric in self.metrics[stage].items():
             if preds:
                 metric.update(preds, targets)
             if not metric.pred_count:
                 continue
-            table = headline(metric.compute())
+            raw[mode] = metric.compute()
+            table = headline(raw[mode])
             metric.reset()
             results[mode] = table
             for key in HEADLINE_KEYS:
@@ -136,8 +147,15 @@ class FSNetModule(L.LightningModule):
             present = [results["exact"][k][n] for k in ("IoU50", "10deg10cm") for n in ROW_NAMES[:-1]
                        if results["exact"][k][n] == results["exact"][k][n]]
             self.log(f"{stage}/score", float(np.mean(present)) if present else 0.0)
+        reconstruction = self.reconstruction[stage].compute()
+        self.reconstruction[stage].reset()
+        if reconstruction["mean"] is not None:
+            self.log(f"{stage}/reconstruction_cd_e3", reconstruction["mean"])
+        self.last_num_frames[stage] = len(frames)  # before the clear: frames may be the same dict
         self._frames[stage].clear()
         self.last_results[stage] = results
+        self.last_metric_results[stage] = raw
+        self.last_reconstruction[stage] = reconstruction
         return results
 
     def format_results(self, stage: str) -> str:
