@@ -39,7 +39,7 @@ BOUNDS = {"loss": 5e-4, "green_deg": 5.0, "translation_cm": 1.5, "size_cm": 1.0}
 def batch(tiny_root: Path) -> dict:
     """SAMPLES objects of the tiny dataset's test frames (deterministic points, no augmentation)."""
     datamodule = NocsDataModule(tiny_root, batch_size=SAMPLES, num_workers=0, persistent_workers=False,
-                                test_points={"n_points": POINTS})
+                                test_points={"n_points": POINTS}, val_frames=1)
     datamodule.setup("test")
     batch = next(iter(datamodule.test_dataloader()))
     assert len(batch["category"]) == SAMPLES and len(set(batch["category"].tolist())) > 1

@@ -19,7 +19,7 @@ from conftest import tiny_overrides
 from fsnet.callbacks.signal_stop import SignalStop, StoppedBySignal
 from fsnet.cli.train import train
 
-SHORT = ("+experiment=med5", "trainer.limit_train_batches=3", "trainer.limit_val_batches=1",
+SHORT = ("+experiment=med5", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
          "trainer.num_sanity_val_steps=0")
 
 
@@ -39,11 +39,11 @@ def test_sigint_mid_epoch_writes_last_ckpt_at_that_step_skips_the_test_and_resum
     monkeypatch.setattr(L.Trainer, "test", lambda *args, **kwargs: tested.append(1))
     ck = tmp_path / "ck"
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    # 3 steps an epoch. The signal comes after SignalStop's hook of step 4 (the first of epoch 1) has run, so the
-    # stop is at step 5: mid-epoch, after epoch 0's last.ckpt.
+    # 2 steps an epoch. The signal comes after SignalStop's hook of step 3 (the first of epoch 1) has run, so the
+    # stop is at step 4: mid-epoch, after epoch 0's last.ckpt.
     cfg = make_cfg(*SHORT, "trainer.max_epochs=4", f"callbacks.model_checkpoint.dirpath={ck}",
                    "+callbacks.raise_signal._target_=test_signals.RaiseSignalAt",
-                   "+callbacks.raise_signal.signal_name=SIGINT", "+callbacks.raise_signal.step=4")
+                   "+callbacks.raise_signal.signal_name=SIGINT", "+callbacks.raise_signal.step=3")
     with pytest.raises(StoppedBySignal) as stopped:
         train(cfg)
     stop = stopped.value
@@ -52,10 +52,10 @@ def test_sigint_mid_epoch_writes_last_ckpt_at_that_step_skips_the_test_and_resum
     assert not tested  # no test after a signal
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # handlers restored
     checkpoint = torch.load(ck / "last.ckpt", weights_only=True)
-    assert (checkpoint["epoch"], checkpoint["global_step"]) == (1, 5)
+    assert (checkpoint["epoch"], checkpoint["global_step"]) == (1, 4)
     assert "rng_states" in checkpoint and checkpoint["optimizer_states"]
-    # Resuming continues from step 5 to the end of the 2 epochs (6 steps) and then tests.
-    resumed = make_cfg(*SHORT, "trainer.max_epochs=2", f"callbacks.model_checkpoint.dirpath={tmp_path / 'ck2'}",
+    # Resuming continues from step 4 to the end of the 3 epochs (6 steps) and then tests.
+    resumed = make_cfg(*SHORT, "trainer.max_epochs=3", f"callbacks.model_checkpoint.dirpath={tmp_path / 'ck2'}",
                        f"ckpt_path={ck / 'last.ckpt'}")
     train(resumed)
     assert tested
