@@ -1,5 +1,6 @@
 """Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, and a
-tiny NOCS-layout dataset (``nocs_tiny``) built once per module with private copies."""
+tiny NOCS-layout dataset (``nocs_tiny``) and a tiny BOP-layout dataset (``bop_tiny``), each built once per module
+with private copies."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import torch
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+from bop_tiny import build_tiny_bop
 from fsnet.ops import native_kernel_error
 from fsnet.utils.config import compose_config
 from nocs_tiny import build_tiny_nocs
@@ -62,4 +64,20 @@ def tiny_copy(tiny_nocs, tmp_path) -> Path:
     """A private copy of the tiny dataset that a test may break."""
     root = tmp_path / "NOCS"
     shutil.copytree(tiny_nocs[0], root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny_bop(tmp_path_factory) -> tuple[Path, dict]:
+    """(root, what was written) of a tiny BOP dataset (``tests/bop_tiny.py``) built once per test module; do
+    not modify it."""
+    root = tmp_path_factory.mktemp("bop") / "LM"
+    return root, build_tiny_bop(root)
+
+
+@pytest.fixture
+def tiny_bop_copy(tiny_bop, tmp_path) -> Path:
+    """A private copy of the tiny BOP dataset that a test may break."""
+    root = tmp_path / "LM"
+    shutil.copytree(tiny_bop[0], root)
     return root
