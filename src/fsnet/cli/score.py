@@ -3,6 +3,11 @@
 Accepts per-image pickles (loaded with the restricted unpickler), JSON files holding a list of per-image
 dicts (or one dict), and folders of either (:mod:`fsnet.formats.nocs_results`). Prints the headline table
 and writes ``metrics.json`` (:func:`fsnet.metrics.metrics_document.metrics_document`).
+
+With ``--bop ROOT`` it scores a BOP results CSV against the BOP data set at ROOT with ADD(-S) instead
+(:mod:`fsnet.cli.score_bop`)::
+
+    fsnet-score --bop data/lm results.csv [--targets test_targets_bop19.json] [--out metrics.json]
 """
 
 from __future__ import annotations
@@ -36,11 +41,40 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--iou", choices=IOU_MODES, default="nocs_legacy",
                         help="3D IoU: the published NOCS function (default), axis-aligned, or exact")
     parser.add_argument("--out", type=Path, default=Path("metrics.json"), help="where to write the metrics")
+    parser.add_argument("--bop", type=Path, metavar="ROOT",
+                        help="score one BOP results CSV (scene_id,im_id,obj_id,score,R,t,time) against the BOP data "
+                        "set at ROOT with ADD(-S) accuracy per object")
+    parser.add_argument("--targets", type=Path, help="with --bop: the targets file (default: ROOT's "
+                        "test_targets_bop19.json, else every annotated test instance)")
+    parser.add_argument("--split", default="test", help="with --bop: the split folder of the targets (default test)")
     return parser
+
+
+def main_bop(args: argparse.Namespace) -> int:
+    """``fsnet-score --bop``: print and write the ADD(-S) document; nothing is written on error."""
+    from fsnet.cli.score_bop import score_bop
+    from fsnet.metrics.add_accuracy import format_add_table
+
+    if len(args.results) != 1:
+        print(f"fsnet-score: error: --bop takes one results CSV, got {len(args.results)}", file=sys.stderr)
+        return 2
+    try:
+        document = score_bop(args.bop, args.results[0], args.targets, args.split)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"fsnet-score: error: {err}", file=sys.stderr)
+        return 2
+    print(f"{sum(document['num_targets'].values())} targets, {document['num_estimates']} estimates; ADD(-S) "
+          f"accuracy (error < {document['threshold']:g} x diameter) and AUC up to 10 cm, percent")
+    print(format_add_table(document))
+    atomic_write_json(args.out, document)
+    print(f"wrote {args.out}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.bop is not None:
+        return main_bop(args)
     metric = NocsPoseMAP(iou_mode=args.iou)
     try:
         files = find_result_files(args.results)

@@ -110,9 +110,10 @@ class AddAccuracy(Metric):
             out[sel] = fn(points, *(a[sel] for a in args), **kwargs)
         return out
 
-    def update(self, class_index: torch.Tensor, R_pred: torch.Tensor, t_pred: torch.Tensor, R_gt: torch.Tensor,
-               t_gt: torch.Tensor, found: torch.Tensor | None = None) -> None:
-        """Add B targets.
+    def update(self, class_index: torch.Tensor, R_pred: torch.Tensor | None = None, t_pred: torch.Tensor | None = None,
+               R_gt: torch.Tensor | None = None, t_gt: torch.Tensor | None = None, found: torch.Tensor | None = None,
+               errors: torch.Tensor | None = None) -> None:
+        """Add B targets, by their poses or (``errors``) by their ADD(-S) errors.
 
         Args:
             class_index: (B,) int class indices 0..C-1 of the targets.
@@ -120,6 +121,8 @@ class AddAccuracy(Metric):
             t_pred, t_gt: (B, 3) translations, metres.
             found: (B,) bool, False for targets without an estimate (their R_pred, t_pred are ignored);
                 None: every target has one.
+            errors: instead of the poses, (B,) ADD(-S) errors in metres (inf or NaN: a failure), e.g. from
+                :meth:`errors` after matching estimates to instances.
         """
         class_index = torch.as_tensor(class_index)
         if class_index.ndim != 1 or class_index.is_floating_point() or class_index.dtype == torch.bool:
@@ -129,13 +132,23 @@ class AddAccuracy(Metric):
         if B and (int(class_index.min()) < 0 or int(class_index.max()) >= self.num_classes):
             raise ValueError(f"class_index: expected values in 0..{self.num_classes - 1}, got "
                              f"{class_index.unique().tolist()}")
+        class_index = class_index.to(device=self.diameters.device, dtype=torch.int64)
+        if errors is not None:
+            if any(x is not None for x in (R_pred, t_pred, R_gt, t_gt, found)):
+                raise ValueError("update: give either the poses or the errors, not both")
+            errors = torch.as_tensor(errors, device=class_index.device).to(torch.float64)
+            if errors.shape != (B,):
+                raise ValueError(f"errors: expected ({B},), got {tuple(errors.shape)}")
+            self._add_errors(class_index, errors)
+            return
+        if any(x is None for x in (R_pred, t_pred, R_gt, t_gt)):
+            raise ValueError("update: R_pred, t_pred, R_gt and t_gt are needed (or errors)")
         for x, name in ((R_pred, "R_pred"), (R_gt, "R_gt")):
             if tuple(check_matrices(x, name).shape) != (B, 3, 3):
                 raise ValueError(f"{name}: expected ({B}, 3, 3), got {tuple(x.shape)}")
         for x, name in ((t_pred, "t_pred"), (t_gt, "t_gt")):
             if tuple(check_vectors(x, name).shape) != (B, 3):
                 raise ValueError(f"{name}: expected ({B}, 3), got {tuple(x.shape)}")
-        class_index = class_index.to(device=self.diameters.device, dtype=torch.int64)
         if found is None:
             found = torch.ones(B, dtype=torch.bool, device=class_index.device)
         found = torch.as_tensor(found, device=class_index.device)
@@ -147,13 +160,9 @@ class AddAccuracy(Metric):
         R_pred = torch.where(found[:, None, None], R_pred.to(R_gt), R_gt)
         t_pred = torch.where(found[:, None], t_pred.to(t_gt), t_gt)
         err = self.errors(class_index, R_pred, t_pred, R_gt, t_gt)
-        err = torch.where(found & ~torch.isnan(err), err, torch.full_like(err, math.inf))
-        self.update_errors(class_index, err)
+        self._add_errors(class_index, torch.where(found, err, torch.full_like(err, math.inf)))
 
-    def update_errors(self, class_index: torch.Tensor, errors: torch.Tensor) -> None:
-        """Add B targets by their ADD(-S) errors (metres; inf for a missing or degenerate estimate)."""
-        class_index = torch.as_tensor(class_index, device=self.diameters.device).to(torch.int64)
-        errors = torch.as_tensor(errors, device=class_index.device).to(torch.float64)
+    def _add_errors(self, class_index: torch.Tensor, errors: torch.Tensor) -> None:
         errors = torch.where(torch.isnan(errors), torch.full_like(errors, math.inf), errors)
         C = self.num_classes
         limits = self.diameters[class_index, None] * torch.tensor(self.thresholds, dtype=torch.float64,
