@@ -89,3 +89,20 @@ def test_translation_term_is_relative_to_the_mask_the_heads_used():
     assert FSNetLoss()(out, batch)["res"] < 1e-12
     out["translation"] = out["translation"] + 0.01
     assert FSNetLoss()(out, batch)["res"] == pytest.approx(1e-4, rel=1e-4)
+
+
+def test_discrete_symmetries_do_not_punish_an_equivalent_rotation():
+    # sample 0: 2-fold about z (an eggbox); sample 1: none (identity padding), the same prediction
+    half_z = torch.tensor([[-1.0, 0, 0], [0, -1, 0], [0, 0, 1]])
+    groups = torch.stack([torch.stack([torch.eye(3), half_z]), torch.stack([torch.eye(3), torch.eye(3)])])
+    batch = _batch(b=2, symmetric=(False, False))
+    out = _perfect(batch)
+    turned = batch["R"] @ half_z  # the equivalent pose R g
+    out = dict(out, green=turned[:, :, 1] * 2, red=turned[:, :, 0])
+    terms = FSNetLoss()(out, batch, symmetries=groups)
+    plain = FSNetLoss()(out, batch)
+    # sample 0 costs nothing with its symmetry; sample 1 pays 2 (green) + 2 (red) either way
+    assert terms["rot"] == pytest.approx(4.0 / 2, abs=1e-5)
+    assert plain["rot"] == pytest.approx(8.0 / 2, abs=1e-5)
+    # with groups of one rotation the loss is exactly the plain one
+    assert torch.equal(FSNetLoss()(out, batch, symmetries=groups[:, :1])["rot"], plain["rot"])

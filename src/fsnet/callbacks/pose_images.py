@@ -9,7 +9,6 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_only
 
-from fsnet.constants import CATEGORIES
 from fsnet.geometry.boxes import box_edges, make_rt, project_box
 
 TRUE_COLOUR = (255, 255, 255)
@@ -91,7 +90,7 @@ class PoseImageLogger(L.Callback):
             true_uv = project_box(make_rt(vis["gt"]["R"][i].double(), vis["gt"]["T"][i].double()),
                                   vis["gt"]["size"][i].double(), K).numpy()
             tile = crop_around(image, true_uv)
-            cv2.putText(tile, CATEGORIES[int(vis["category"][i])], (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
+            cv2.putText(tile, vis["class_names"][int(vis["category"][i])], (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
                         (255, 255, 0), 1, cv2.LINE_AA)
             tiles.append(tile)
         while len(tiles) % 4:
@@ -119,7 +118,7 @@ class PoseImageLogger(L.Callback):
                 ax.set_aspect("equal")
                 ax.set_xticks([])
                 ax.set_yticks([])
-                ax.set_title(f"{CATEGORIES[int(vis['category'][i])]} {name}", fontsize=7)
+                ax.set_title(f"{vis['class_names'][int(vis['category'][i])]} {name}", fontsize=7)
         axes[0, 0].legend(fontsize=5, loc="lower left", markerscale=4)
         fig.tight_layout()
         return fig

@@ -26,16 +26,17 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import hydra  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR, compose_app_config  # noqa: E402
 
 
 def dataset_markers() -> tuple[str, ...]:
-    """What makes a folder a dataset fsnet reads: the NOCS layout's frame folder."""
+    """What makes a folder a dataset fsnet reads: the NOCS layout's frame folder, a BOP folder's models."""
+    from fsnet.formats.bop.paths import MODELS_DIR, MODELS_INFO_FILE
     from fsnet.formats.nocs import SUBSET_DIR
 
-    return (SUBSET_DIR,)
+    return (SUBSET_DIR, f"{MODELS_DIR}/{MODELS_INFO_FILE}")
 
 
 def dataset_card(root: Path) -> dict[str, Any] | None:
@@ -65,8 +66,8 @@ def ensure_data(cfg: DictConfig) -> None:
     if present and not (resume and generate is not None):
         return  # the reader checks the rest (an incomplete real dataset is its to refuse)
     if generate is None:
-        raise FileNotFoundError(f"data.root={root}: no dataset there (expected {root / markers[0]}/...); "
-                                "check the path")
+        expected = " or ".join(str(root / m) for m in markers)
+        raise FileNotFoundError(f"data.root={root}: no dataset there (expected {expected}); check the path")
     if not resume and root.exists() and any(root.iterdir()):
         raise FileExistsError(f"data.root={root}: the folder is not empty but holds no dataset; fsnet-train "
                               "generates the synthetic default only into an absent or empty folder: empty it or "
@@ -88,6 +89,22 @@ def datamodule_config(cfg: DictConfig) -> dict[str, Any]:
     return data
 
 
+CLASS_COUNT_KEYS: tuple[str, ...] = ("num_categories", "num_classes")
+"""The network arguments that hold the number of classes (FS-Net's one-hot, the detector's outputs)."""
+
+
+def set_classes_from_data(cfg: DictConfig, datamodule: Any) -> None:
+    """Give the network as many classes as the data holds (``model.net.num_categories`` / ``num_classes``, in
+    ``cfg`` itself, so that whatever records the config records it)."""
+    classes = getattr(datamodule, "classes", None)
+    net = cfg.model.get("net")
+    if classes is None or net is None:
+        return
+    key = next((k for k in CLASS_COUNT_KEYS if k in net), CLASS_COUNT_KEYS[0])
+    with open_dict(cfg):
+        net[key] = len(classes)
+
+
 TEST_CHECKPOINTS = ("best", "last")
 
 
@@ -106,6 +123,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     L.seed_everything(cfg.seed, workers=True)
     ensure_data(cfg)
     datamodule = instantiate(datamodule_config(cfg), _convert_="all")
+    set_classes_from_data(cfg, datamodule)
     model = instantiate(cfg.model, _convert_="all")
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]

@@ -30,7 +30,8 @@ from fsnet.data.components.nocs_objects import (
     NocsObjectDataset,
     seed_worker,
 )
-from fsnet.data.components.points import PointConfig
+from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.points import NOCS_CLASSES, PointConfig
 from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
 from fsnet.formats.detections import load_detections
 from fsnet.formats.nocs import NocsFrame, NocsLayout
@@ -131,6 +132,14 @@ class NocsDataModule(L.LightningDataModule):
         self.val_set: NocsObjectDataset | None = None
         self.test_set: NocsObjectDataset | None = None
         self._layout: NocsLayout | None = None
+
+    evaluation = "nocs_map"
+    """The metric of validation and test (:class:`fsnet.models.fsnet_module.FSNetModule`)."""
+
+    @property
+    def classes(self) -> ObjectClasses:
+        """The classes the network's one-hot runs over: the NOCS categories."""
+        return NOCS_CLASSES
 
     # --------------------------------------------------------------------------------------- frames
     @property

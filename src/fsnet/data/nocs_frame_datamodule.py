@@ -21,6 +21,8 @@ from torch.utils.data import DataLoader
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size, collate_frames
 from fsnet.data.components.nocs_objects import seed_worker
+from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.points import NOCS_CLASSES
 from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
 from fsnet.formats.nocs import SUBSET_DIR, NocsFrame, NocsLayout
 from fsnet.utils.config import to_plain
@@ -102,6 +104,11 @@ class NocsFrameDataModule(L.LightningDataModule):
         self.val_set: NocsFrameDataset | None = None
         self.test_set: NocsFrameDataset | None = None
         self._layout: NocsLayout | None = None
+
+    @property
+    def classes(self) -> ObjectClasses:
+        """The detector's classes: the NOCS categories."""
+        return NOCS_CLASSES
 
     # --------------------------------------------------------------------------------------- frames
     @property

@@ -14,7 +14,8 @@ A detections file is JSON::
 
 ``frame`` is the frame name relative to ``ROOT/Real`` as the split lists write it; ``box`` is in pixels
 with ``y2``/``x2`` exclusive (the NOCS label convention; fractional values are rounded outwards);
-``class_id`` is 1..6 (NOCS order); ``score`` the detector's confidence; ``centre`` (optional) the pixel
+``class_id`` is the class's id (NOCS 1..6 by default; BOP: ``obj_id``); ``score`` the detector's confidence;
+``centre`` (optional) the pixel
 (row, col) of the detector's most confident location, whose depth centres the 3D cut (without it the
 test-time centre falls back to the next configured source). A bare JSON list of detections is accepted
 too.
@@ -25,18 +26,20 @@ from __future__ import annotations
 import json
 import math
 import numbers
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fsnet.constants import NUM_CATEGORIES
+from fsnet.constants import CATEGORY_ID
 from fsnet.utils.atomic import atomic_write_json
 
 FORMAT = "fsnet-detections"
 VERSION = 1
+NOCS_CLASS_IDS: tuple[int, ...] = tuple(CATEGORY_ID.values())
+"""The class ids a file may hold by default (the NOCS categories)."""
 
 
 @dataclass(frozen=True)
@@ -44,9 +47,9 @@ class Detection:
     """One 2D detection.
 
     Attributes:
-        frame: frame name relative to ``ROOT/Real`` (``test/scene_1/0000``).
+        frame: frame name relative to ``ROOT/Real`` (``test/scene_1/0000``; BOP: ``test/000001/000003``).
         box: (y1, x1, y2, x2) int pixels, y2 and x2 exclusive.
-        class_id: 1..6.
+        class_id: the class's id, >= 1 (NOCS 1..6, BOP obj_id; the DataModule checks it against its classes).
         score: confidence (finite).
         centre: (row, col) pixel of the most confident location, or None.
     """
@@ -68,8 +71,8 @@ class Detection:
         object.__setattr__(self, "box", (y1, x1, y2, x2))
         if isinstance(self.class_id, (bool, np.bool_)) or not isinstance(self.class_id, numbers.Real) \
                 or int(self.class_id) != self.class_id \
-                or not 1 <= int(self.class_id) <= NUM_CATEGORIES:
-            raise ValueError(f"class_id: expected an integer 1..{NUM_CATEGORIES}, got {self.class_id!r}")
+                or not 1 <= int(self.class_id):
+            raise ValueError(f"class_id: expected an integer >= 1, got {self.class_id!r}")
         object.__setattr__(self, "class_id", int(self.class_id))
         score = float(self.score)
         if not math.isfinite(score):
@@ -89,16 +92,17 @@ class Detection:
 
 
 def detections_from_prediction(frame: str, boxes: Any, scores: Any, labels: Any, centres: Any | None,
-                               image_hw: tuple[int, int]) -> list[Detection]:
+                               image_hw: tuple[int, int], class_ids: Sequence[int] | None = None) -> list[Detection]:
     """The hand-over from the 2D detector to the pose network: one frame's detector output as detections.
 
     Args:
         frame: the frame name (``test/scene_1/0000``).
         boxes: (N, 4) xyxy pixels of the original image, continuous coordinates (x2, y2 = right/bottom edge).
         scores: (N,) confidences.
-        labels: (N,) class indices 0..5 (``class_id = label + 1``).
+        labels: (N,) class indices (``class_id = class_ids[label]``).
         centres: (N, 2) ``(x, y)`` pixels of the detector's most confident location, or None.
         image_hw: (H, W) of the image: boxes are clipped to it, centres too.
+        class_ids: the class id of each class index (default: ``index + 1``, the NOCS categories).
 
     Returns:
         Detections with integer boxes ``[y1, x1, y2, x2]`` (y2, x2 exclusive, rounded outwards) and the centre
@@ -122,7 +126,8 @@ def detections_from_prediction(frame: str, boxes: Any, scores: Any, labels: Any,
         if centres is not None:
             cx, cy = np.asarray(_to_numpy(centres[i]), dtype=np.float64).reshape(2)
             centre = (min(max(int(math.floor(cy)), 0), h - 1), min(max(int(math.floor(cx)), 0), w - 1))
-        out.append(Detection(frame, (y1, x1, y2, x2), int(labels[i]) + 1, float(scores[i]), centre))
+        class_id = int(labels[i]) + 1 if class_ids is None else int(class_ids[int(labels[i])])
+        out.append(Detection(frame, (y1, x1, y2, x2), class_id, float(scores[i]), centre))
     return out
 
 
@@ -142,8 +147,15 @@ def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
     return tuple(float(v) for v in items)
 
 
-def parse_detections(data: Any, where: str = "detections") -> list[Detection]:
-    """Detections from parsed JSON (the document above or a bare list); errors name the entry."""
+def parse_detections(data: Any, where: str = "detections",
+                     class_ids: Sequence[int] = NOCS_CLASS_IDS) -> list[Detection]:
+    """Detections from parsed JSON (the document above or a bare list); errors name the entry.
+
+    Args:
+        data: the parsed JSON.
+        where: what errors name (the file).
+        class_ids: the class ids the data set has (default: the NOCS categories; BOP: its object ids).
+    """
     if isinstance(data, Mapping):
         if data.get("format", FORMAT) != FORMAT:
             raise ValueError(f"{where}: format {data.get('format')!r}, expected {FORMAT!r}")
@@ -165,11 +177,13 @@ def parse_detections(data: Any, where: str = "detections") -> list[Detection]:
                                  entry.get("centre")))
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}[{i}]: {err}") from None
+        if out[-1].class_id not in class_ids:
+            raise ValueError(f"{where}[{i}]: class_id: expected one of {list(class_ids)}, got {out[-1].class_id}")
     return out
 
 
-def load_detections(path: str | Path) -> list[Detection]:
-    """Read a detections JSON file (see the module docstring)."""
+def load_detections(path: str | Path, class_ids: Sequence[int] = NOCS_CLASS_IDS) -> list[Detection]:
+    """Read a detections JSON file (see the module docstring; ``class_ids``: :func:`parse_detections`)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: detections file missing")
@@ -177,7 +191,7 @@ def load_detections(path: str | Path) -> list[Detection]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: not valid JSON ({err})") from None
-    return parse_detections(data, str(path))
+    return parse_detections(data, str(path), class_ids)
 
 
 def save_detections(path: str | Path, detections: Iterable[Detection]) -> Path:

@@ -19,8 +19,9 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from fsnet.constants import CATEGORIES
 from fsnet.data.components.letterbox import boxes_to_original_torch
+from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.points import NOCS_CLASSES
 from fsnet.formats.detections import Detection, detections_from_prediction, save_detections
 from fsnet.metrics.detection_map import DetectionMAP, format_table
 from fsnet.models.components.anchors import anchor_fitness, kmeans_anchors
@@ -149,13 +150,20 @@ class DetectorModule(L.LightningModule):
                 "gt": [targets_in[targets_in[:, 0] == i, 1:] for i in range(min(k, len(preds)))],
             }
 
+    @property
+    def classes(self) -> ObjectClasses:
+        """The data's classes (the DataModule's ``classes``; the NOCS categories without one)."""
+        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        return getattr(datamodule, "classes", None) or NOCS_CLASSES
+
     def _handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:
         """The batch's detections with a score >= ``detections_min_score`` as :class:`Detection` records."""
         out = []
+        class_ids = self.classes.ids
         for name, p, (h, w) in zip(batch["frame"], preds, batch["orig_size"].tolist(), strict=True):
             keep = p["scores"] >= self.hparams.detections_min_score
             out.extend(detections_from_prediction(name, p["boxes"][keep], p["scores"][keep], p["labels"][keep],
-                                                  p["centres"][keep], (h, w)))
+                                                  p["centres"][keep], (h, w), class_ids))
         return out
 
     def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> list[dict[str, Any]]:
@@ -168,7 +176,7 @@ class DetectorModule(L.LightningModule):
         self.metrics[stage].reset()
         table = {key: float(result[key]) for key in ("map", "map_50", "map_75")}
         table["per_class"] = {name: (float(result["map_50_per_class"][c]), float(result["map_per_class"][c]))
-                              for c, name in enumerate(CATEGORIES[:self.net.num_classes])
+                              for c, name in enumerate(self.classes.names[:self.net.num_classes])
                               if bool(result["classes_present"][c])}
         for key in ("map", "map_50", "map_75"):
             self.log(f"{stage}/{key}", table[key])
@@ -209,7 +217,7 @@ class DetectorModule(L.LightningModule):
         entry = self.last_results.get(stage)
         if entry is None:
             return f"(no {stage} results)"
-        text = f"{stage} split, COCO box mAP (percent)\n" + format_table(entry["raw"], CATEGORIES)
+        text = f"{stage} split, COCO box mAP (percent)\n" + format_table(entry["raw"], self.classes.names)
         if "detections_file" in entry:
             text += f"\ndetections written to {entry['detections_file']}"
         return text

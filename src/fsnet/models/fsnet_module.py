@@ -12,18 +12,26 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.boxes import make_rt
+from fsnet.metrics.add_accuracy import MEAN, format_add_table
 from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_table, headline
+from fsnet.models.add_evaluation import AddEvaluation
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.prediction import predict_pose
 
 EVAL_IOU_MODES: tuple[str, ...] = ("nocs_legacy", "exact")
 """Every evaluation reports the published (legacy) IoU and the exact one."""
+EVALUATIONS: tuple[str, ...] = ("nocs_map", "add")
+"""What a DataModule's ``evaluation`` may ask for: the NOCS mAP (category level) or ADD(-S) (instance level)."""
 
 
 class FSNetModule(L.LightningModule):
     """Trains :class:`fsnet.models.components.fsnet_net.FSNet` on per-object batches of
-    :class:`fsnet.data.nocs_datamodule.NocsDataModule`; validates and tests with the NOCS metric per frame.
+    :class:`fsnet.data.nocs_datamodule.NocsDataModule` (or :class:`fsnet.data.linemod_datamodule.LinemodDataModule`);
+    validates and tests with the metric the DataModule's ``evaluation`` names: the NOCS metric per frame
+    (``nocs_map``) or ADD(-S) over every target (``add``). The classes (names, ids, symmetries) are the
+    DataModule's ``classes`` (:class:`ObjectClasses`; the NOCS categories without a DataModule).
 
     Args:
         net: the shape network.
@@ -55,6 +63,37 @@ class FSNetModule(L.LightningModule):
         self.dropped = {"train": 0, "val": 0, "test": 0}
         self.vis_batch: dict[str, Any] | None = None
         self.last_results: dict[str, dict[str, dict[str, float]]] = {}
+        self.classes = ObjectClasses.nocs()
+        self.evaluation = "nocs_map"
+        self.add_evaluation: nn.ModuleDict | None = None
+
+    def setup(self, stage: str) -> None:
+        """Take the classes and the evaluation from the DataModule (checked against the network)."""
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if datamodule is None:
+            return
+        self.classes = getattr(datamodule, "classes", None) or ObjectClasses.nocs()
+        if getattr(self.net, "num_categories", len(self.classes)) != len(self.classes):
+            raise ValueError(f"the network's one-hot has {self.net.num_categories} classes, the data "
+                             f"{len(self.classes)} ({list(self.classes.names)}): set model.net.num_categories "
+                             "(fsnet-train sets it from the data)")
+        self.evaluation = getattr(datamodule, "evaluation", "nocs_map")
+        if self.evaluation not in EVALUATIONS:
+            raise ValueError(f"evaluation: expected one of {EVALUATIONS}, got {self.evaluation!r}")
+        if self.evaluation == "add" and self.add_evaluation is None:
+            models = datamodule.evaluation_models()
+            self.add_evaluation = nn.ModuleDict({stage: AddEvaluation(**models) for stage in ("val", "test")})
+
+    def symmetry_groups(self, category: torch.Tensor) -> torch.Tensor | None:
+        """(B, G, 3, 3) symmetry rotations of the batch's classes for the loss; None when no class has any."""
+        if self.classes.group_size == 1:
+            return None
+        groups = torch.stack([self.classes.symmetry_group(c) for c in range(len(self.classes))])
+        return groups.to(category.device)[category]
+
+    def circular(self, category: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: the samples whose class is circular about y at test time (NOCS mugs count as not)."""
+        return torch.tensor(self.classes.circular_table(handle_visible=True), device=category.device)[category]
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         mask = batch["labels"] == 1 if self.training and self.hparams.heads_on_gt_mask else None
@@ -67,7 +106,7 @@ class FSNetModule(L.LightningModule):
         if n == 0:  # every sample of the batch had too few object points
             return None, None
         outputs = self(batch)
-        terms = self.loss(outputs, batch)
+        terms = self.loss(outputs, batch, symmetries=self.symmetry_groups(batch["category"]))
         for name in (*LOSS_TERMS, "total"):
             self.log(f"{stage}/loss_{name}", terms[name], batch_size=n, on_step=stage == "train",
                      on_epoch=True, prog_bar=name == "total", sync_dist=stage != "train")
@@ -89,7 +128,12 @@ class FSNetModule(L.LightningModule):
         _, outputs = self._step(batch, stage)
         if outputs is None:
             return
-        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method)
+        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
+                            symmetric=self.circular(batch["category"]))
+        self._keep_for_pictures(batch, batch_idx, stage, outputs, pose)
+        if self.evaluation == "add":
+            self.add_evaluation[stage].add(batch, pose["R"], pose["T"])
+            return
         rt = make_rt(pose["R"], pose["T"]).cpu().numpy()
         size = pose["size"].cpu().numpy()
         frames = self._frames[stage]
@@ -97,8 +141,11 @@ class FSNetModule(L.LightningModule):
             entry = frames.setdefault(f, {"gt": batch["frame_gt"][i], "pred": defaultdict(list)})
             entry["pred"]["RTs"].append(rt[i])
             entry["pred"]["scales"].append(size[i])
-            entry["pred"]["class_ids"].append(int(batch["category"][i]) + 1)
+            entry["pred"]["class_ids"].append(self.classes.ids[int(batch["category"][i])])
             entry["pred"]["scores"].append(float(batch["score"][i]))
+
+    def _keep_for_pictures(self, batch: Mapping[str, Any], batch_idx: int, stage: str,
+                           outputs: Mapping[str, torch.Tensor], pose: Mapping[str, torch.Tensor]) -> None:
         if stage == "val" and batch_idx == 0:
             k = self.hparams.vis_objects
             self.vis_batch = {
@@ -107,11 +154,13 @@ class FSNetModule(L.LightningModule):
                 "recon_target": batch["recon_target"][:k].cpu(),
                 "pred": {key: v[:k].cpu() for key, v in pose.items()},
                 "gt": {"R": batch["R"][:k].cpu(), "T": batch["T"][:k].cpu(), "size": batch["size"][:k].cpu()},
-                "category": batch["category"][:k].cpu(),
+                "category": batch["category"][:k].cpu(), "class_names": self.classes.names,
             }
 
     def _eval_epoch_end(self, stage: str) -> dict[str, dict[str, dict[str, float]]]:
         self._log_dropped(stage)
+        if self.evaluation == "add":
+            return self._add_epoch_end(stage)
         frames = self._with_all_frames(self._gather_frames(self._frames[stage]), stage)
         empty = {"RTs": np.zeros((0, 4, 4)), "scales": np.zeros((0, 3)), "class_ids": np.zeros(0, np.int64),
                  "scores": np.zeros(0)}
@@ -140,6 +189,23 @@ class FSNetModule(L.LightningModule):
         self.last_results[stage] = results
         return results
 
+    def _add_epoch_end(self, stage: str) -> dict:
+        """ADD(-S) over every target of the stage's dataset (missing ones fail); logs per class and the mean."""
+        dataset = getattr(getattr(self.trainer, "datamodule", None), f"{stage}_set", None)
+        evaluation = self.add_evaluation[stage]
+        if dataset is None or self.trainer.sanity_checking:
+            evaluation.reset()
+            return {}
+        doc = evaluation.finish(dataset.targets())
+        for key in ("add_s", "add_s_auc"):
+            for name, value in doc[key].items():
+                if value is not None:
+                    self.log(f"{stage}/{key}/{name}", value)  # every rank holds the merged result
+        # The scalar checkpoints are selected by: mean ADD(-S) accuracy over the objects.
+        self.log(f"{stage}/score", doc["add_s"][MEAN] if doc["add_s"][MEAN] is not None else 0.0)
+        self.last_results[stage] = doc
+        return doc
+
     def format_results(self, stage: str) -> str:
         """The stage's last headline tables (one per IoU mode, AP in percent), for the console."""
         results = self.last_results.get(stage)
@@ -147,6 +213,8 @@ class FSNetModule(L.LightningModule):
             return f"(no {stage} results)"
         boxes = "ground-truth" if stage != "test" or getattr(getattr(self.trainer, "datamodule", None),
                                                                 "test_boxes", "gt") == "gt" else "detector"
+        if self.evaluation == "add":
+            return f"{stage} split, {boxes} boxes, ADD(-S) (percent)\n{format_add_table(results)}"
         return "\n\n".join(f"{stage} split, {boxes} boxes, IoU mode {mode} (AP in percent)\n{format_table(table)}"
                            for mode, table in results.items())
 

@@ -5,7 +5,10 @@
   observed object points minus T (both metres, camera orientation).
 - ``L_rot`` (decoupled head): ``(1 - cos(green)) + lambda_r (1 - cos(red))``, the paper's cosine similarity
   written as a loss to minimise; ``lambda_r = 0`` for circularly symmetric objects (bottle, bowl, can, mug with
-  hidden handle), whose red vector is undefined. G2L head: MSE of the 8 object-centred box corners
+  hidden handle), whose red vector is undefined. Objects with discrete symmetries (rotations g of the model with
+  R g as good as R, e.g. LINEMOD's eggbox and glue) take the smallest rotation loss over the targets of the
+  equivalent rotations R g (the minimum over the set; the targets themselves stay R's), so no
+  symmetry-equivalent prediction is punished. G2L head: MSE of the 8 object-centred box corners
   (:func:`~fsnet.models.components.rotation_heads.box_corner_targets`).
 - ``L_res``: MSE of the translation and size residuals (metres). The translation residual is relative to the
   centroid of the points the heads used (ground-truth or predicted mask), so its target is ``T - centroid``
@@ -32,6 +35,30 @@ def cosine_loss(pred: Tensor, target: Tensor) -> Tensor:
     return 1.0 - F.cosine_similarity(pred, target, dim=-1, eps=1e-8)
 
 
+def symmetric_rotation_loss(green: Tensor, red: Tensor, green_target: Tensor, red_target: Tensor,
+                            red_weight: Tensor, symmetries: Tensor) -> Tensor:
+    """Per sample the smallest decoupled rotation loss over the symmetry-equivalent targets.
+
+    The target rotation R = [red, green, red x green] and each symmetry g give the targets (R g) e_y and
+    (R g) e_x, the green and red vectors of the equivalent pose R g.
+
+    Args:
+        green, red: (B, 3) predicted vectors.
+        green_target, red_target: (B, 3) the targets of R (unit, orthogonal).
+        red_weight: (B,) lambda_r per sample.
+        symmetries: (B, G, 3, 3) rotations g (the identity among them).
+
+    Returns:
+        (B,) ``min_g (1 - cos(green, R g e_y)) + lambda_r (1 - cos(red, R g e_x))``.
+    """
+    R = torch.stack([red_target, green_target, torch.linalg.cross(red_target, green_target)], dim=-1)
+    Rg = R.unsqueeze(1) @ symmetries.to(R)  # (B, G, 3, 3)
+    G = symmetries.shape[1]
+    loss = (cosine_loss(green.unsqueeze(1).expand(-1, G, -1), Rg[..., 1])
+            + red_weight.unsqueeze(1) * cosine_loss(red.unsqueeze(1).expand(-1, G, -1), Rg[..., 0]))
+    return loss.amin(dim=1)
+
+
 class FSNetLoss(nn.Module):
     """Weighted sum of the four FS-Net loss terms.
 
@@ -50,7 +77,8 @@ class FSNetLoss(nn.Module):
         self.weights = {"seg": float(seg), "rec": float(rec), "rot": float(rot), "res": float(res)}
         self.red_weight = float(red_weight)
 
-    def forward(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    def forward(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor],
+                symmetries: Tensor | None = None) -> dict[str, Tensor]:
         """Loss terms and ``total`` (scalars).
 
         Args:
@@ -59,6 +87,8 @@ class FSNetLoss(nn.Module):
                 ``size_residual (B,3)``.
             batch: ``labels (B,N)`` 0/1, ``recon_target (B,N,3)``, ``green``, ``red (B,3)``, ``symmetric (B,)``,
                 ``R (B,3,3)``, ``size``, ``T``, ``size_residual (B,3)``.
+            symmetries: optional (B, G, 3, 3) per sample its symmetry rotations, the identity among them
+                (:meth:`fsnet.data.components.object_classes.ObjectClasses.symmetry_group`); None or G = 1: none.
         """
         labels = batch["labels"]
         seg = F.cross_entropy(outputs["seg_logits"].reshape(-1, 2), labels.reshape(-1))
@@ -69,8 +99,12 @@ class FSNetLoss(nn.Module):
             rot = F.mse_loss(outputs["corners"], box_corner_targets(batch["R"], batch["size"]))
         else:
             red_weight = torch.where(batch["symmetric"], 0.0, self.red_weight).to(outputs["green"].dtype)
-            rot = (cosine_loss(outputs["green"], batch["green"])
-                   + red_weight * cosine_loss(outputs["red"], batch["red"])).mean()
+            if symmetries is None or symmetries.shape[1] == 1:
+                rot = (cosine_loss(outputs["green"], batch["green"])
+                       + red_weight * cosine_loss(outputs["red"], batch["red"])).mean()
+            else:
+                rot = symmetric_rotation_loss(outputs["green"], outputs["red"], batch["green"], batch["red"],
+                                              red_weight, symmetries).mean()
         # Not the sample's t_residual (T minus the centroid of the ground-truth object points): with the heads
         # on the predicted mask the network's residual is relative to that mask's centroid.
         res = (F.mse_loss(outputs["translation"], batch["T"])

@@ -18,22 +18,27 @@ def symmetric_categories(category: Tensor) -> Tensor:
 
 
 def predict_pose(outputs: Mapping[str, Tensor], category: Tensor, mean_size: Tensor,
-                 rotation_method: str = "svd") -> dict[str, Tensor]:
+                 rotation_method: str = "svd", symmetric: Tensor | None = None) -> dict[str, Tensor]:
     """Rotation (B,3,3), translation (B,3) metres and size (B,3) metres from the network outputs.
 
     Args:
         outputs: FSNet outputs (``green``/``red`` or ``rotation`` for the G2L head, ``translation``,
             ``size_residual``).
-        category: (B,) long 0..5.
-        mean_size: (B, 3) metres, the category mean size the size residual is relative to.
+        category: (B,) long class indices.
+        mean_size: (B, 3) metres, the class mean size the size residual is relative to.
         rotation_method: ``svd`` (reference) or ``orthogonal`` (GPV-Pose); only green counts for symmetric
-            categories.
+            classes.
+        symmetric: (B,) bool, the samples whose class is circular about y at test time
+            (:meth:`fsnet.data.components.object_classes.ObjectClasses.circular_table`); None: the NOCS
+            categories' rule (:func:`symmetric_categories`).
     """
     if "rotation" in outputs:
         rotation = outputs["rotation"]
     else:
+        if symmetric is None:
+            symmetric = symmetric_categories(category)
         rotation = rotation_from_vectors(outputs["green"].detach(), outputs["red"].detach(),
-                                         method=rotation_method, symmetric=symmetric_categories(category))
+                                         method=rotation_method, symmetric=symmetric)
     size = (mean_size + outputs["size_residual"].detach()).clamp_min(1e-4)
     return {"R": rotation.detach(), "T": outputs["translation"].detach(), "size": size}
 

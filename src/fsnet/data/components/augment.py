@@ -35,8 +35,8 @@ from typing import Any
 
 import torch
 
-from fsnet.constants import CATEGORY_ID, DEPTH_UNIT_M
-from fsnet.data.components.points import point_targets, vector_targets
+from fsnet.constants import CATEGORIES, DEPTH_UNIT_M
+from fsnet.data.components.points import circular_vector_targets, point_targets, vector_targets
 from fsnet.geometry.checks import check_matrices, check_vectors
 
 
@@ -48,13 +48,15 @@ class AugmentConfig:
         deform: box-cage deformation on/off.
         scale: (low, high) range of the per-axis cage scale factors.
         taper: (low, high) range of the taper strength s.
-        taper_categories: category names that are tapered (mug and bowl).
+        taper_categories: class names that are tapered (mug and bowl; none for LINEMOD).
         rotate: small random rotation on/off.
         max_angle_deg: largest rotation about each axis (degrees).
         shift: random shift on/off.
         max_shift_mm: largest shift per axis (millimetres).
         noise: Gaussian point noise on/off.
         noise_std_mm: noise standard deviation (millimetres).
+        class_names: the dataset's class names in index order (the DataModule sets them; default the NOCS
+            categories): what ``taper_categories`` may name.
     """
 
     deform: bool = True
@@ -67,6 +69,7 @@ class AugmentConfig:
     max_shift_mm: float = 10.0
     noise: bool = True
     noise_std_mm: float = 2.0
+    class_names: tuple[str, ...] = CATEGORIES
 
     def __post_init__(self) -> None:
         lo, hi = (float(v) for v in self.scale)
@@ -79,10 +82,11 @@ class AugmentConfig:
         object.__setattr__(self, "taper", (t_lo, t_hi))
         names = self.taper_categories
         names = (names,) if isinstance(names, str) else tuple(names)
-        bad = [n for n in names if n not in CATEGORY_ID]
+        object.__setattr__(self, "class_names", tuple(self.class_names))
+        bad = [n for n in names if n not in self.class_names]
         if bad:
             raise ValueError(f"taper_categories: unknown categories {bad}; "
-                             f"expected names of {tuple(CATEGORY_ID)}")
+                             f"expected names of {self.class_names}")
         object.__setattr__(self, "taper_categories", names)
         for name in ("max_angle_deg", "max_shift_mm", "noise_std_mm"):
             if not getattr(self, name) >= 0:
@@ -98,7 +102,7 @@ class AugmentConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"augment config: unknown key(s) {unknown}; expected some of {sorted(known)}")
-        for key in ("scale", "taper", "taper_categories"):
+        for key in ("scale", "taper", "taper_categories", "class_names"):
             if key in values and not isinstance(values[key], str):
                 values[key] = tuple(values[key])
         return cls(**values)
@@ -183,7 +187,7 @@ def sample_deformation(category: torch.Tensor, cfg: AugmentConfig, generator: to
     """Random cage parameters for a batch.
 
     Args:
-        category: (B,) int64 category indices 0..5.
+        category: (B,) int64 class indices (into ``cfg.class_names``).
         cfg: the ranges.
         generator: optional torch generator.
         dtype: floating dtype of the result.
@@ -195,7 +199,7 @@ def sample_deformation(category: torch.Tensor, cfg: AugmentConfig, generator: to
     B = category.shape[0]
     scale = _uniform((B, 3), *cfg.scale, generator, like)
     s = _uniform((B,), *cfg.taper, generator, like)
-    tapered = torch.tensor([CATEGORY_ID[n] - 1 for n in cfg.taper_categories], dtype=torch.int64,
+    tapered = torch.tensor([cfg.class_names.index(n) for n in cfg.taper_categories], dtype=torch.int64,
                            device=category.device)
     on = (category.unsqueeze(-1) == tapered).any(-1)
     return scale, torch.where(on, s, torch.zeros_like(s))
@@ -244,7 +248,8 @@ def refresh_targets(batch: dict[str, Any]) -> dict[str, Any]:
     """Recompute the targets that follow the points and the pose (in place; returns the batch).
 
     Updates ``t_residual``, ``recon_target``, ``size_residual``, ``green`` and ``red`` from ``points``,
-    ``labels``, ``R``, ``T``, ``size``, ``mean_size``, ``category`` and ``handle_visibility``.
+    ``labels``, ``R``, ``T``, ``size``, ``mean_size`` and ``symmetric`` (circular about y; a batch without it
+    takes the NOCS rule on ``category`` and ``handle_visibility``).
     """
     t_res, recon, _ = point_targets(batch["points"], batch["labels"], batch["T"])
     has = batch["has_target"]
@@ -253,7 +258,10 @@ def refresh_targets(batch: dict[str, Any]) -> dict[str, Any]:
     batch["size_residual"] = torch.where(has.unsqueeze(-1), batch["size"] - batch["mean_size"],
                                          torch.zeros_like(batch["size"]))
     if batch["R"].shape[0]:
-        green, red = vector_targets(batch["R"], batch["category"] + 1, batch["handle_visibility"])
+        if "symmetric" in batch:
+            green, red = circular_vector_targets(batch["R"], batch["symmetric"])
+        else:
+            green, red = vector_targets(batch["R"], batch["category"] + 1, batch["handle_visibility"])
         batch["green"] = torch.where(has.unsqueeze(-1), green, torch.zeros_like(green))
         batch["red"] = torch.where(has.unsqueeze(-1), red, torch.zeros_like(red))
     return batch

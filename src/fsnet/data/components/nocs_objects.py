@@ -85,6 +85,45 @@ def resolve_intrinsics(layout: NocsLayout,
     return K
 
 
+def match_detections(detections: Sequence[Detection], frame_names: Sequence[str], gt_boxes: Sequence[np.ndarray],
+                     gt_class_ids: Sequence[np.ndarray], match_iou: float,
+                     split: str = "test") -> tuple[np.ndarray, np.ndarray]:
+    """Which ground-truth instance each detection takes the targets of: the one of its class with the best 2D
+    IoU, if that is at least ``match_iou``.
+
+    Args:
+        detections: the detections (their ``frame`` must be one of ``frame_names``).
+        frame_names: the frames' names.
+        gt_boxes: per frame (G, 4) ``[y1, x1, y2, x2]`` ground-truth boxes.
+        gt_class_ids: per frame (G,) class ids.
+        match_iou: the IoU needed.
+        split: named in the error for unknown frames.
+
+    Returns:
+        item_frame: (D,) int64 frame index of each detection; item_row: (D,) int64 ground-truth row, -1 when
+        unmatched.
+    """
+    index = {name: i for i, name in enumerate(frame_names)}
+    unknown = sorted({d.frame for d in detections} - index.keys())
+    if unknown:
+        raise ValueError(f"detections for {len(unknown)} frame(s) not in the {split} frames, e.g. "
+                         f"{unknown[:3]}")
+    item_frame = np.array([index[d.frame] for d in detections], dtype=np.int64)
+    item_row = np.full(len(detections), -1, dtype=np.int64)
+    for f in np.unique(item_frame):
+        det_idx = np.flatnonzero(item_frame == f)
+        if not len(gt_class_ids[f]):
+            continue
+        boxes = np.array([detections[i].box for i in det_idx])
+        iou = box_iou_2d(boxes, gt_boxes[f])
+        classes = np.array([detections[i].class_id for i in det_idx])
+        iou[classes[:, None] != np.asarray(gt_class_ids[f])[None, :]] = -1.0
+        best = iou.argmax(axis=1)
+        ok = iou[np.arange(len(det_idx)), best] >= match_iou
+        item_row[det_idx[ok]] = best[ok]
+    return item_frame, item_row
+
+
 class NocsObjectDataset(Dataset):
     """Per-object point samples over frames of a NOCS-layout folder.
 
@@ -146,26 +185,8 @@ class NocsObjectDataset(Dataset):
         }
 
     def _match(self, detections: Sequence[Detection], match_iou: float) -> tuple[np.ndarray, np.ndarray]:
-        index = {frame.name: i for i, frame in enumerate(self.frames)}
-        unknown = sorted({d.frame for d in detections} - index.keys())
-        if unknown:
-            raise ValueError(f"detections for {len(unknown)} frame(s) not in the {self.split} frames, e.g. "
-                             f"{unknown[:3]}")
-        item_frame = np.array([index[d.frame] for d in detections], dtype=np.int64)
-        item_row = np.full(len(detections), -1, dtype=np.int64)
-        for f in np.unique(item_frame):
-            gt = self._gt[f]
-            det_idx = np.flatnonzero(item_frame == f)
-            if not len(gt["class_ids"]):
-                continue
-            boxes = np.array([detections[i].box for i in det_idx])
-            iou = box_iou_2d(boxes, gt["bboxes"])
-            classes = np.array([detections[i].class_id for i in det_idx])
-            iou[classes[:, None] != gt["class_ids"][None, :]] = -1.0
-            best = iou.argmax(axis=1)
-            ok = iou[np.arange(len(det_idx)), best] >= match_iou
-            item_row[det_idx[ok]] = best[ok]
-        return item_frame, item_row
+        return match_detections(detections, [f.name for f in self.frames], [g["bboxes"] for g in self._gt],
+                                [g["class_ids"] for g in self._gt], match_iou, self.split)
 
     @property
     def item_frames(self) -> np.ndarray:
@@ -364,5 +385,5 @@ def seed_worker(worker_id: int) -> None:
 
 __all__ = [
     "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset",
-    "collate_samples", "empty_batch", "resolve_intrinsics", "seed_worker",
+    "collate_samples", "empty_batch", "match_detections", "resolve_intrinsics", "seed_worker",
 ]

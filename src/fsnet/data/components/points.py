@@ -8,8 +8,9 @@ The steps (docs/design_decisions.md, "Point extraction"):
 2. the depth inside the box is back-projected to camera-frame points (metres);
 3. a centre is chosen from an ordered list of sources (:data:`CENTRE_SOURCES`; the first that yields a
    point wins) and the points are cut around it, either with the paper's 3D sphere
-   (``|p - c| < r``, ``r = sphere_factor * |category mean size|``, the mean-size box diagonal) or with the
-   reference code's depth slab (``|z - z_c| < r``, ``r`` per category in mm); when fewer than
+   (``|p - c| < r``, ``r = sphere_factor * diameter`` of the class: the mean-size box diagonal of a NOCS
+   category, the object's diameter at instance level) or with the reference code's depth slab
+   (``|z - z_c| < r``, ``r`` per class in mm); when fewer than
    ``min_cut_points`` remain the radius is widened by ``widen_factor`` up to ``max_widen`` times;
 4. a fixed number of points is sampled (without replacement when enough remain, else every point once
    plus random repeats, flagged ``resampled``);
@@ -17,7 +18,9 @@ The steps (docs/design_decisions.md, "Point extraction"):
    from the ground-truth pose.
 
 All geometry is torch, float32, metres, camera frame (x right, y down, z forward). Randomness comes from
-an optional ``torch.Generator`` (None: torch's global generator, which DataLoader seeds per worker).
+an optional ``torch.Generator`` (None: torch's global generator, which DataLoader seeds per worker). What is
+per class (mean size, diameter, symmetries) comes from an :class:`ObjectClasses` table (default: the NOCS
+categories).
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from fsnet.constants import CATEGORIES, DEPTH_UNIT_M, MEAN_SIZES_M, NUM_CATEGORIES, is_symmetric
+from fsnet.constants import CATEGORIES, DEPTH_UNIT_M
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.camera import depth_to_points
 from fsnet.geometry.rotation import rotation_to_vectors
 from fsnet.geometry.symmetry import canonical_rotation_for_category, canonicalize_circular
@@ -48,12 +52,8 @@ CENTRE_SOURCES: tuple[str, ...] = ("detection", "random_object_point", "box_cent
 - ``mask_median``: the per-axis median of the object points (an oracle: it uses the ground-truth mask).
 """
 
-_MEAN_SIZES = torch.tensor([MEAN_SIZES_M[name] for name in CATEGORIES], dtype=torch.float32)  # (6, 3) m
-
-
-def mean_sizes(dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """(NUM_CATEGORIES, 3) category mean sizes in metres (x, y, z), rows in category order (id - 1)."""
-    return _MEAN_SIZES.to(dtype).clone()
+NOCS_CLASSES = ObjectClasses.nocs()
+"""The default class table: the six NOCS categories."""
 
 
 # --------------------------------------------------------------------------------------------- config
@@ -66,9 +66,10 @@ class PointConfig:
     Attributes:
         n_points: points per sample (the reference uses 2000/1500, later work 1028).
         cut: ``'sphere'`` (the paper's 3D sphere) or ``'slab'`` (the reference's depth slab).
-        sphere_factor: sphere radius as a multiple of the category's mean-size box diagonal (metres). With
-            1.0 a sphere around any point of a mean-sized object contains the whole object.
-        slab_radius_mm: half width of the depth slab per category name, with key ``'default'`` for the rest.
+        sphere_factor: sphere radius as a multiple of the class's diameter (:class:`ObjectClasses`; for a NOCS
+            category its mean-size box diagonal). With 1.0 a sphere around any point of the object contains
+            the whole object.
+        slab_radius_mm: half width of the depth slab per class name, with key ``'default'`` for the rest.
         min_cut_points: widen the cut while fewer points than this remain.
         widen_factor: radius multiplier of each widening step (> 1).
         max_widen: how many times the radius may be widened (0: never).
@@ -78,6 +79,8 @@ class PointConfig:
             dropped for lack of object points; only an empty cut is).
         jitter_scale: (low, high) factor range of the box side lengths, or None for no jitter.
         jitter_shift: largest box-centre shift as a fraction of the side length.
+        class_names: the class names ``slab_radius_mm`` may name (the DataModule sets its dataset's; default
+            the NOCS categories).
     """
 
     n_points: int = 1028
@@ -92,6 +95,7 @@ class PointConfig:
     min_object_points: int = 50
     jitter_scale: tuple[float, float] | None = (0.9, 1.2)
     jitter_shift: float = 0.1
+    class_names: tuple[str, ...] = CATEGORIES
 
     def __post_init__(self) -> None:
         if isinstance(self.n_points, bool) or not isinstance(self.n_points, int) or self.n_points < 1:
@@ -103,9 +107,10 @@ class PointConfig:
         radii = dict(self.slab_radius_mm)
         if "default" not in radii:
             raise ValueError(f"slab_radius_mm: expected a 'default' entry, got keys {sorted(radii)}")
-        unknown = sorted(set(radii) - {"default", *CATEGORIES})
+        object.__setattr__(self, "class_names", tuple(self.class_names))
+        unknown = sorted(set(radii) - {"default", *self.class_names})
         if unknown:
-            raise ValueError(f"slab_radius_mm: unknown categories {unknown}; expected names of {CATEGORIES}")
+            raise ValueError(f"slab_radius_mm: unknown categories {unknown}; expected names of {self.class_names}")
         if not all(float(r) > 0 for r in radii.values()):
             raise ValueError(f"slab_radius_mm: radii must be > 0 mm, got {radii}")
         object.__setattr__(self, "slab_radius_mm", {k: float(v) for k, v in radii.items()})
@@ -140,16 +145,18 @@ class PointConfig:
         unknown = sorted(set(merged) - known)
         if unknown:
             raise ValueError(f"point config: unknown key(s) {unknown}; expected some of {sorted(known)}")
-        for key in ("centre", "jitter_scale"):
+        for key in ("centre", "jitter_scale", "class_names"):
             if merged.get(key) is not None and not isinstance(merged[key], str):
                 merged[key] = tuple(merged[key])
         return cls(**merged)
 
-    def radius(self, category: int) -> float:
-        """Cut radius in metres for a category index (0..5), before any widening."""
-        name = CATEGORIES[category]
+    def radius(self, category: int, classes: ObjectClasses | None = None) -> float:
+        """Cut radius in metres for a class index of ``classes`` (default: the NOCS categories), before any
+        widening."""
+        classes = NOCS_CLASSES if classes is None else classes
         if self.cut == "sphere":
-            return float(self.sphere_factor * torch.linalg.vector_norm(_MEAN_SIZES[category]))
+            return float(self.sphere_factor * classes.diameter(category))
+        name = classes.names[category]
         return self.slab_radius_mm.get(name, self.slab_radius_mm["default"]) * DEPTH_UNIT_M
 
 
@@ -376,6 +383,19 @@ def vector_targets(R: torch.Tensor, class_ids: Any,
     return rotation_to_vectors(canonical_rotation_for_category(R, class_ids, handle_visibility))
 
 
+def circular_vector_targets(R: torch.Tensor, circular: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The green and red targets, the rotation canonicalised where ``circular`` (symmetric about y).
+
+    Args:
+        R: (..., 3, 3) object-to-camera rotations.
+        circular: (...) bool.
+
+    Returns:
+        green (..., 3), red (..., 3).
+    """
+    return rotation_to_vectors(torch.where(circular[..., None, None], canonicalize_circular(R, "y"), R))
+
+
 def point_targets(points: torch.Tensor, labels: torch.Tensor,
                   T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Targets that depend on the points: translation residual and reconstruction target.
@@ -408,7 +428,7 @@ class ObjectTarget:
 
     Attributes:
         instance_id: id in the instance mask.
-        class_id: 1..6.
+        class_id: the class's id (NOCS 1..6, BOP obj_id).
         R: (3, 3) object-to-camera rotation.
         T: (3,) metres.
         size: (3,) metric box extents (metres).
@@ -444,8 +464,8 @@ def _centre(source: str, points: torch.Tensor, labels: torch.Tensor, depth: np.n
 def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, box: Any, class_id: int,
                        cfg: PointConfig, target: ObjectTarget | None = None,
                        centre_pixel: Sequence[int] | None = None, jitter: bool = False,
-                       generator: torch.Generator | None = None,
-                       depth_scale: float = DEPTH_UNIT_M) -> tuple[dict[str, torch.Tensor] | None, str]:
+                       generator: torch.Generator | None = None, depth_scale: float = DEPTH_UNIT_M,
+                       classes: ObjectClasses | None = None) -> tuple[dict[str, torch.Tensor] | None, str]:
     """Build one object's point sample and its targets.
 
     Args:
@@ -453,28 +473,29 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
         mask: (H, W) uint8 instance mask (255 background), or None (all labels 0; no target possible).
         K: (3, 3) intrinsics (pixels).
         box: (4,) [y1, x1, y2, x2] pixels (ground truth or detection).
-        class_id: 1..6, the category the sample is processed as (detection's class at test time).
+        class_id: the id of the class the sample is processed as (detection's class at test time).
         cfg: the stage's :class:`PointConfig`.
         target: the instance's ground truth (None for an unmatched detection).
         centre_pixel: the detector's centre (row, col), for the ``detection`` centre source.
         jitter: apply the training box jitter of ``cfg``.
         generator: optional torch generator (jitter, centre choice, sampling).
         depth_scale: metres per depth unit.
+        classes: the dataset's classes (default: the NOCS categories).
 
     Returns:
         (sample, reason): ``sample`` is None when dropped, ``reason`` says why (``'ok'``, ``'no_centre'``,
         ``'empty_cut'``, ``'few_object_points'``). Sample keys: ``points (N,3) f32``, ``labels (N,) i64``,
-        ``category () i64`` 0..5, ``R (3,3)``, ``T (3,)``, ``size (3,)`` metric, ``mean_size (3,)``,
-        ``symmetric () bool``, ``handle_visibility () i64``, ``green (3,)``, ``red (3,)``,
+        ``category () i64`` the class index, ``R (3,3)``, ``T (3,)``, ``size (3,)`` metric, ``mean_size (3,)``,
+        ``symmetric () bool`` (circular about y), ``handle_visibility () i64``, ``green (3,)``, ``red (3,)``,
         ``t_residual (3,)``, ``size_residual (3,)``,
         ``recon_target (N,3)``, ``has_target () bool``, ``centre (3,)``, ``radius ()`` metres,
         ``box (4,) i64`` (the box used), ``resampled () bool``, ``num_object_points () i64`` (distinct
         object points in the sample). Without a target the pose fields are zero (identity R) and
         ``has_target`` is False. Everything is finite.
     """
-    if not 1 <= int(class_id) <= NUM_CATEGORIES:
-        raise ValueError(f"class_id: expected 1..{NUM_CATEGORIES}, got {class_id}")
-    category = int(class_id) - 1
+    classes = NOCS_CLASSES if classes is None else classes
+    category = classes.index_of(class_id)
+    circular = classes[category].is_circular
     image_hw = depth.shape[:2]
     box_t = clip_box(box, image_hw)
     if jitter and cfg.jitter_scale is not None:
@@ -495,7 +516,7 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
             break
     if centre is None:
         return None, "no_centre"
-    keep, radius = cut_points(points, centre, cfg.cut, cfg.radius(category), cfg.min_cut_points,
+    keep, radius = cut_points(points, centre, cfg.cut, cfg.radius(category, classes), cfg.min_cut_points,
                               cfg.widen_factor, cfg.max_widen)
     kept = keep.nonzero().squeeze(1)
     if kept.numel() == 0:
@@ -508,14 +529,14 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
     if n_obj < cfg.min_object_points:
         return None, "few_object_points"
 
-    mean_size = _MEAN_SIZES[category]
+    mean_size = classes.mean_size(category)
     has_target = target is not None and n_obj > 0
     if has_target:
         R = torch.as_tensor(np.asarray(target.R, dtype=np.float32))
         T = torch.as_tensor(np.asarray(target.T, dtype=np.float32))
         size = torch.as_tensor(np.asarray(target.size, dtype=np.float32))
         hv = int(target.handle_visibility)
-        symmetric = torch.tensor(is_symmetric(CATEGORIES[category], bool(hv)))
+        symmetric = torch.tensor(circular(bool(hv)))
         # The scalar path of vector_targets (same result, a fraction of the small-op overhead per sample).
         green, red = rotation_to_vectors(canonicalize_circular(R, "y") if symmetric else R)
         t_residual, recon, _ = point_targets(pts, lab, T)
@@ -523,7 +544,7 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
     else:
         R, T, size = torch.eye(3), torch.zeros(3), torch.zeros(3)
         green, red = torch.zeros(3), torch.zeros(3)
-        symmetric = torch.tensor(is_symmetric(CATEGORIES[category], True))
+        symmetric = torch.tensor(circular(True))
         t_residual, size_residual = torch.zeros(3), torch.zeros(3)
         recon = torch.zeros_like(pts)
     sample = {

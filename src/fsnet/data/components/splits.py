@@ -73,7 +73,8 @@ def evenly_spaced(n: int, k: int | None) -> np.ndarray:
 
 
 def scene_of(frame: NocsFrame) -> str:
-    """The scene a frame belongs to: its name without the frame number (``train/scene_1``)."""
+    """The scene a frame belongs to: its name without the frame number (``train/scene_1``; a BOP image's
+    ``train/000001``)."""
     return frame.name.rsplit("/", 1)[0]
 
 
@@ -101,12 +102,20 @@ def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None
                       subset_seed: int) -> dict[str, list[NocsFrame]]:
     """The train, val and test frames of a dataset, by the rules of this module's docstring."""
     check_val_settings(val_split, val_frames)
-    train = layout.split_frames("train")
-    test = layout.split_frames("test")
+    return split_lists(layout.split_frames("train"), layout.split_frames("test"), val_split, val_frames,
+                       train_fraction, subset_seed)
+
+
+def split_lists(train: Sequence, test: Sequence, val_split: str, val_frames: int | None, train_fraction: float,
+                subset_seed: int) -> dict[str, list]:
+    """:func:`split_frame_lists` of given training and test frames (anything with a ``name`` whose last part
+    is the frame and the rest its scene: NOCS frames, BOP images)."""
+    check_val_settings(val_split, val_frames)
+    train, test = list(train), list(test)
     if val_split == "test":
         warnings.warn("val_split=test: validation frames come from the TEST split, so the validation score (and "
                       "test_ckpt=best) sees the test data; use it to watch training, not to choose anything",
-                      stacklevel=2)
+                      stacklevel=3)
         val = [test[i] for i in evenly_spaced(len(test), val_frames)]
     else:
         if val_frames is None:
