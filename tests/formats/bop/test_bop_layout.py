@@ -37,7 +37,7 @@ def test_ground_truth_depth_and_masks_are_the_values_written(tiny_bop):
         for image in layout.images(split):
             truth = written["images"][(split, image.scene.scene_id, image.im_id)]
             np.testing.assert_allclose(image.load_depth() * image.depth_scale, truth["depth_mm"], atol=0.5)
-            assert image.load_rgb().shape == (60, 80, 3)
+            assert image.load_color().shape == (60, 80, 3)
             mask = image.load_instance_mask()
             assert [gt.obj_id for gt in image.gts] == [o for o, _, _ in truth["gts"]]
             for gt, (_obj_id, R, t), visible in zip(image.gts, truth["gts"], truth["masks"], strict=True):

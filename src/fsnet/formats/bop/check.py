@@ -67,7 +67,7 @@ def check_image(image: BopImage, models_info: dict[int, ModelInfo] | None,
     problems: list[str] = []
     counts: Counter = Counter()
     hw = None
-    for path, decode in ((image.rgb_path, decode_color), (image.depth_path, decode_depth)):
+    for path, decode in ((image.color_path, decode_color), (image.depth_path, decode_depth)):
         if not path.is_file():
             problems.append(f"{path}: file missing")
             continue

@@ -192,7 +192,7 @@ class BopImage:
         return f"{self.scene.name}/{self.im_id:06d}"
 
     @property
-    def rgb_path(self) -> Path:
+    def color_path(self) -> Path:
         """``rgb/IIIIII.png``, or ``.jpg`` when only that exists."""
         for suffix in RGB_SUFFIXES:
             path = image_path(self.scene.path, RGB_DIR, self.im_id, suffix)
@@ -212,9 +212,9 @@ class BopImage:
         """``mask/IIIIII_GGGGGG.png``: the whole silhouette of instance ``gt_index``."""
         return mask_path(self.scene.path, MASK_DIR, self.im_id, gt_index)
 
-    def load_rgb(self) -> np.ndarray:
+    def load_color(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""
-        return load_png(self.rgb_path, decode_color)
+        return load_png(self.color_path, decode_color)
 
     def load_depth(self) -> np.ndarray:
         """(H, W) uint16 depth in PNG units (``x depth_scale`` = millimetres; 0 = no measurement)."""

@@ -1,0 +1,175 @@
+"""The per-object dataset over the images of a BOP folder (LINEMOD, LM-O, the synthetic LINEMOD-like data).
+
+The same items as :class:`fsnet.data.components.nocs_objects.NocsObjectDataset`, from the same sample code
+(:func:`fsnet.data.components.points.make_object_sample`; the same collate function, sampler and
+augmentation): one item per ground-truth instance of the dataset's classes (its visible box, jittered in
+training), or per 2D detection at test time. The instance mask is the image's ``mask_visib`` PNGs valued by
+ground-truth index; depth is the PNG times ``depth_scale`` (millimetres), the intrinsics are each image's
+``cam_K``. Poses are the files' ``cam_R_m2c`` and ``cam_t_m2c`` (in metres here); an object's size is its own
+(instance level, :meth:`fsnet.data.components.object_classes.ObjectClasses.from_models_info`).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from fsnet.data.components.nocs_objects import match_detections
+from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.points import ObjectTarget, PointConfig, make_object_sample
+from fsnet.formats.bop import BOP_UNIT_M, BopGroundTruth, BopImage
+from fsnet.formats.detections import Detection
+
+
+class BopObjectDataset(Dataset):
+    """Per-object point samples over BOP images.
+
+    Args:
+        images: the images.
+        classes: the dataset's classes (instances of other objects are left out).
+        points: the stage's :class:`PointConfig` (or a mapping of its fields).
+        train: training mode (jittered boxes, torch's global generator); otherwise each item draws from its
+            own generator seeded by ``(seed, index)``.
+        instances: per image the ground-truth indices to use (default: every instance of the classes with a
+            visible pixel); the evaluation's targets are these.
+        detections: test with these 2D detections instead (``frame`` = :attr:`BopImage.name`, ``class_id`` =
+            ``obj_id``); a detection takes the targets of the instance of its object with the best 2D IoU
+            >= ``match_iou``.
+        seed: base seed of the evaluation generators.
+        match_iou: 2D IoU a detection needs to take an instance's targets.
+        cache_frames: decoded images kept per process.
+    """
+
+    def __init__(self, images: Sequence[BopImage], classes: ObjectClasses, points: PointConfig | None = None,
+                 train: bool = False, instances: Sequence[Sequence[int]] | None = None,
+                 detections: Sequence[Detection] | None = None, seed: int = 0, match_iou: float = 0.5,
+                 cache_frames: int = 1) -> None:
+        self.frames = list(images)
+        self.classes = classes
+        self.cfg = PointConfig.from_mapping(points, class_names=classes.names)
+        self.train = bool(train)
+        self.seed = int(seed)
+        if cache_frames < 0:
+            raise ValueError(f"cache_frames: expected >= 0, got {cache_frames}")
+        self.cache_frames = int(cache_frames)
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        known = set(classes.ids)
+        if instances is None:
+            instances = [[g.index for g in image.gts if g.obj_id in known and g.box is not None]
+                         for image in self.frames]
+        if len(instances) != len(self.frames):
+            raise ValueError(f"instances: expected one list per image ({len(self.frames)}), got {len(instances)}")
+        self._instances: list[list[BopGroundTruth]] = []
+        for image, rows in zip(self.frames, instances, strict=True):
+            gts = [image.gts[r] for r in rows]
+            bad = [g.obj_id for g in gts if g.obj_id not in known]
+            if bad:
+                raise ValueError(f"{image.name}: instances of objects {bad} that are not among the classes "
+                                 f"{list(classes.ids)}")
+            self._instances.append(gts)
+        self.detections = list(detections) if detections is not None else None
+        if self.detections is None:
+            pairs = [(f, k) for f, gts in enumerate(self._instances) for k, g in enumerate(gts) if g.box is not None]
+            self._item_frame = np.array([p[0] for p in pairs], dtype=np.int64)
+            self._item_row = np.array([p[1] for p in pairs], dtype=np.int64)
+        else:
+            bad = sorted({d.class_id for d in self.detections} - known)
+            if bad:
+                raise ValueError(f"detections of class ids {bad}: expected the objects {list(classes.ids)}")
+            boxes = [np.array([g.box if g.box is not None else (0, 0, 0, 0) for g in gts]).reshape(-1, 4)
+                     for gts in self._instances]
+            ids = [np.array([g.obj_id for g in gts], dtype=np.int64) for gts in self._instances]
+            self._item_frame, self._item_row = match_detections(self.detections, [im.name for im in self.frames],
+                                                                boxes, ids, match_iou)
+
+    # ------------------------------------------------------------------------------------------ index
+    @property
+    def item_frames(self) -> np.ndarray:
+        """(len,) int64 image index of every item."""
+        return self._item_frame.copy()
+
+    @property
+    def K(self) -> torch.Tensor:
+        """(3, 3) float64 intrinsics of the first image (the pictures' camera; every image has its own)."""
+        return torch.as_tensor(self.frames[0].K)
+
+    def __len__(self) -> int:
+        return int(self._item_frame.shape[0])
+
+    def _target(self, f: int, gt: BopGroundTruth) -> ObjectTarget:
+        c = self.classes.index_of(gt.obj_id)
+        return ObjectTarget(gt.index, gt.obj_id, gt.R.astype(np.float32), (gt.t * BOP_UNIT_M).astype(np.float32),
+                            self.classes.mean_size(c).numpy(), 1)
+
+    def frame_targets(self, frame_index: int) -> dict[str, np.ndarray]:
+        """Ground truth of an image's instances in the form of
+        :meth:`fsnet.data.components.nocs_objects.NocsObjectDataset.frame_targets` (sizes: the objects' own)."""
+        gts = self._instances[frame_index]
+        RT = np.zeros((len(gts), 4, 4), dtype=np.float32)
+        for k, g in enumerate(gts):
+            RT[k, :3, :3], RT[k, :3, 3], RT[k, 3, 3] = g.R, g.t * BOP_UNIT_M, 1.0
+        scales = np.array([self.classes.mean_size(self.classes.index_of(g.obj_id)).numpy() for g in gts],
+                          dtype=np.float32).reshape(-1, 3)
+        return {"RTs": RT, "scales": scales, "class_ids": np.array([g.obj_id for g in gts], dtype=np.int64),
+                "handle_visibility": np.ones(len(gts), dtype=np.int64)}
+
+    def targets(self) -> dict[str, np.ndarray]:
+        """Every instance the evaluation scores (those of the ``instances`` lists, sampled or not):
+        ``frame_index``, ``instance_id`` (ground-truth index), ``category`` (class index), ``R (n, 3, 3)``,
+        ``T (n, 3)`` metres."""
+        rows = [(f, g) for f, gts in enumerate(self._instances) for g in gts]
+        return {"frame_index": np.array([f for f, _ in rows], dtype=np.int64),
+                "instance_id": np.array([g.index for _, g in rows], dtype=np.int64),
+                "category": np.array([self.classes.index_of(g.obj_id) for _, g in rows], dtype=np.int64),
+                "R": np.array([g.R for _, g in rows], dtype=np.float64).reshape(-1, 3, 3),
+                "T": np.array([g.t * BOP_UNIT_M for _, g in rows], dtype=np.float64).reshape(-1, 3)}
+
+    # ------------------------------------------------------------------------------------------ items
+    def _images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
+        cached = self._cache.get(frame_index)
+        if cached is not None:
+            self._cache.move_to_end(frame_index)
+            return cached
+        image = self.frames[frame_index]
+        images = (image.load_depth(), image.load_instance_mask())
+        if self.cache_frames:
+            self._cache[frame_index] = images
+            while len(self._cache) > self.cache_frames:
+                self._cache.popitem(last=False)
+        return images
+
+    def _generator(self, index: int) -> torch.Generator | None:
+        if self.train:
+            return None
+        return torch.Generator().manual_seed((self.seed * 1_000_003 + index) % (2**63 - 1))
+
+    def __getitem__(self, index: int) -> dict[str, Any] | None:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} objects")
+        index = index % len(self)
+        f, row = int(self._item_frame[index]), int(self._item_row[index])
+        image = self.frames[f]
+        gt = self._instances[f][row] if row >= 0 else None
+        target = self._target(f, gt) if gt is not None else None
+        if self.detections is None:
+            box, class_id, score, centre_pixel = gt.box, gt.obj_id, 1.0, None
+        else:
+            det = self.detections[index]
+            box, class_id, score, centre_pixel = det.box, det.class_id, det.score, det.centre
+        depth, mask = self._images(f)
+        sample, _ = make_object_sample(depth, mask, torch.as_tensor(image.K), box, class_id, self.cfg, target,
+                                       centre_pixel, jitter=self.train, generator=self._generator(index),
+                                       depth_scale=image.depth_scale * BOP_UNIT_M, classes=self.classes)
+        if sample is None:
+            return None
+        sample["frame_index"] = torch.tensor(f, dtype=torch.int64)
+        sample["instance_id"] = torch.tensor(gt.index if gt is not None else -1, dtype=torch.int64)
+        sample["score"] = torch.tensor(score, dtype=torch.float32)
+        sample["frame"] = image.name
+        sample["frame_gt"] = self.frame_targets(f)
+        return sample
