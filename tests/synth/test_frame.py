@@ -1,5 +1,5 @@
-"""One synthetic frame (fsnet.synth.frame): what is annotated, visibility thresholds, redrawn views, empty
-frames, handle visibility."""
+"""One synthetic frame (fsnet.synth.frame, NOCS labels of fsnet.synth.nocs_output): what is annotated,
+visibility thresholds, redrawn views, empty frames, handle visibility."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from synth_tiny import tiny
 
 from fsnet.constants import MASK_BACKGROUND
 from fsnet.formats.nocs import check_frame, write_frame
-from fsnet.synth.frame import FrameWorker, render_frame
+from fsnet.synth.frame import FrameWorker
+from fsnet.synth.nocs_output import render_frame
 from fsnet.synth.scene import SceneConfig, look_at, rest_on_table, sample_scene
 
 

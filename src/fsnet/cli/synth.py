@@ -1,10 +1,11 @@
-"""``fsnet-synth``: generate a synthetic dataset in the NOCS-REAL layout (Hydra app, ``conf/synth.yaml``).
+"""``fsnet-synth``: generate a synthetic dataset in the NOCS-REAL or BOP layout (Hydra app, ``conf/synth.yaml``).
 
 Examples::
 
     fsnet-synth                                   # 1000 train / 250 test frames -> data/synthetic
     fsnet-synth +preset=demo root=/tmp/demo       # a few hundred frames
     fsnet-synth +preset=nocs_like workers=8       # NOCS-REAL sized
+    fsnet-synth +preset=linemod_demo              # BOP layout, 13 LINEMOD-like objects
     fsnet-synth root=/tmp/demo overwrite=true     # regenerate
     fsnet-synth root=/tmp/demo resume=true        # complete an interrupted run
 
@@ -14,6 +15,7 @@ The dataset goes to ``root`` (default ``${paths.data_dir}/synthetic``; ``FSNET_D
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -27,7 +29,7 @@ from fsnet.utils.config import CONFIG_DIR
 def main(cfg: DictConfig) -> None:
     """Generate the dataset the composed config describes; exits with status 1 when it refuses."""
     # Imported here so that `fsnet-synth --help` stays fast.
-    from fsnet.formats.nocs import NocsLayout
+    from fsnet.formats.nocs import DATASET_CARD
     from fsnet.synth.generate import DatasetExistsError, generate_dataset
 
     start = time.perf_counter()
@@ -37,7 +39,7 @@ def main(cfg: DictConfig) -> None:
         print(f"fsnet-synth: error: {err}", file=sys.stderr)
         sys.exit(1)
     seconds = time.perf_counter() - start
-    card = NocsLayout(root).dataset_card() or {}
+    card = json.loads((root / DATASET_CARD).read_text(encoding="utf-8"))
     counts = card.get("counts", {})
     frames = sum(int(c.get("frames", 0)) for c in counts.values())
     for split in ("train", "test"):

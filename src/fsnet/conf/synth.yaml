@@ -1,8 +1,11 @@
-# fsnet-synth: synthetic RGB-D frames in the NOCS-REAL layout, with the preprocessed label pickles.
+# fsnet-synth: synthetic RGB-D frames in the NOCS-REAL layout, with the preprocessed label pickles, or
+# (format=bop) in the BOP layout of LINEMOD.
 #
 #   fsnet-synth                                  # -> ${paths.data_dir}/synthetic (data/ or $FSNET_DATA)
 #   fsnet-synth +preset=demo                     # a few hundred frames in about a minute on 2 cores
 #   fsnet-synth +preset=nocs_like workers=8      # NOCS-REAL sized: 4300 train / 2750 test frames
+#   fsnet-synth +preset=linemod_demo             # BOP layout, 13 LINEMOD-like objects -> .../synthetic_linemod
+#   fsnet-synth +preset=linemod_like             # the same objects, LINEMOD-sized splits
 #   fsnet-synth root=/tmp/syn train_frames=100 test_frames=20 camera.width=320 camera.height=240
 #   fsnet-synth effects=false                    # clean depth (only quantised to mm)
 #   fsnet-synth sensor.noise=false sensor.blob_dropout=true
@@ -24,6 +27,7 @@ resume: false       # keep the complete frames of an interrupted run, write the 
 workers: null       # processes; null = every available core
 progress: null      # tqdm bar; null = only on a terminal
 
+format: nocs              # nocs (category level, NOCS-REAL layout) | bop (instance level, BOP layout)
 seed: 0
 train_frames: 1000
 test_frames: 250
@@ -35,6 +39,14 @@ models:
   test_per_category: 3
   train_dir: null         # or a folder <dir>/<category>/*.obj|*.ply of your own meshes
   test_dir: null
+
+bop:                      # format=bop only
+  objects: [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15]   # procedural LINEMOD-like objects (LM's ids)
+  models_dir: null        # or a folder of your meshes obj_OOOOOO.ply|.obj (BOP model names)
+  models_unit_m: 0.001    # metres per unit of those meshes (BOP models are in mm)
+  depth_scale: 1.0        # mm per depth PNG unit (LINEMOD 1.0; most other BOP data sets 0.1)
+  min_visib_fract: 0.1    # test_targets_bop19.json: test instances at least this visible
+  symmetry_tolerance: 0.01  # models_info symmetries: largest surface distance, fraction of the diameter
 
 camera:                   # intrinsics null = NOCS-REAL's, scaled to the image size
   width: 640

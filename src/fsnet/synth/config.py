@@ -15,6 +15,7 @@ import numpy as np
 
 from fsnet.constants import CATEGORIES, NOCS_REAL_INTRINSICS, category_id
 from fsnet.formats.nocs import SPLITS
+from fsnet.synth.linemod_objects import LINEMOD_OBJECT_IDS, make_linemod_object
 from fsnet.synth.render import Camera
 from fsnet.synth.scene import SceneConfig
 from fsnet.synth.sensor import DepthSensorConfig
@@ -22,6 +23,13 @@ from fsnet.synth.shape_library import ShapeLibrary
 
 RUN_KEYS: tuple[str, ...] = ("root", "workers", "overwrite", "resume", "progress")
 """Config keys that control a run but not its content (left out of the dataset card)."""
+FORMATS: tuple[str, ...] = ("nocs", "bop")
+"""Layouts fsnet-synth writes: NOCS-REAL (category level) or BOP (instance level, e.g. LINEMOD)."""
+FORMAT_KEYS: dict[str, tuple[str, ...]] = {
+    "nocs": ("categories", "models", "write_coord", "handle_min_px"),
+    "bop": ("bop",),
+}
+"""Config keys that only one format reads (the dataset card of the other format leaves them out)."""
 _HYDRA_KEYS = frozenset({"paths", "hydra", "task_name"})
 
 
@@ -112,6 +120,53 @@ class ModelsConfig:
                                                           m.name)))
 
 
+@dataclass(frozen=True)
+class BopConfig:
+    """The instance-level objects and BOP specifics of ``format: bop``.
+
+    Attributes:
+        objects: ids of the procedural LINEMOD-like objects (:mod:`fsnet.synth.linemod_objects`) to use,
+            when ``models_dir`` is None.
+        models_dir: or a folder of the user's meshes ``obj_OOOOOO.ply|.obj`` (the BOP model names; see
+            :meth:`fsnet.synth.shape_library.ShapeLibrary.from_object_folder`).
+        models_unit_m: metres per unit of those meshes (BOP models: millimetres, 0.001).
+        depth_scale: millimetres per depth PNG unit (1.0 as LINEMOD; 0.1 as most other BOP data sets).
+        min_visib_fract: ``test_targets_bop19.json`` lists the test instances at least this visible.
+        symmetry_tolerance: a rotation is a symmetry of a model when it moves no vertex farther from the
+            surface than this fraction of the diameter (``models_info.json``).
+    """
+
+    objects: tuple[int, ...] = LINEMOD_OBJECT_IDS
+    models_dir: str | None = None
+    models_unit_m: float = 0.001
+    depth_scale: float = 1.0
+    min_visib_fract: float = 0.1
+    symmetry_tolerance: float = 0.01
+
+    def __post_init__(self) -> None:
+        objects = (self.objects,) if _is_int(self.objects) else tuple(self.objects)
+        if not objects or len(set(objects)) != len(objects) or not all(_is_int(o) for o in objects) \
+                or not all(o in LINEMOD_OBJECT_IDS for o in objects):
+            raise ValueError(f"bop.objects: expected distinct ids from {LINEMOD_OBJECT_IDS}, got {self.objects!r}")
+        object.__setattr__(self, "objects", tuple(int(o) for o in objects))
+        if self.models_dir is not None:
+            object.__setattr__(self, "models_dir", str(self.models_dir))
+        checks = {"models_unit_m": self.models_unit_m > 0, "depth_scale": self.depth_scale > 0,
+                  "min_visib_fract": 0 <= self.min_visib_fract <= 1,
+                  "symmetry_tolerance": 0 < self.symmetry_tolerance < 0.5}
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError("bop: invalid " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
+                             + " (models_unit_m and depth_scale > 0, min_visib_fract in [0, 1], "
+                               "symmetry_tolerance in (0, 0.5))")
+
+    def library(self) -> ShapeLibrary:
+        """The objects, in object id order (each in both splits)."""
+        if self.models_dir is not None:
+            return ShapeLibrary.from_object_folder(self.models_dir, self.models_unit_m)
+        return ShapeLibrary([make_linemod_object(o) for o in sorted(self.objects)])
+
+
 def _sensor_from(values: Mapping[str, Any]) -> DepthSensorConfig:
     _check_keys(values, DepthSensorConfig, "sensor")
     values = dict(values)
@@ -125,23 +180,26 @@ class SynthConfig:
     """Everything that defines a synthetic dataset, plus how to run the generator.
 
     Attributes:
-        root: output folder (the dataset root, holding ``Real/`` and ``obj_models/``).
+        root: output folder (the dataset root, holding ``Real/`` and ``obj_models/``, or the BOP layout).
+        format: the layout written, one of :data:`FORMATS`: ``nocs`` (category-level models drawn per
+            category) or ``bop`` (the instance-level objects of ``bop``).
         train_frames, test_frames: frames per split (>= 0, not both 0).
         frames_per_scene: viewpoints per arrangement (the last scene of a split may have fewer).
         seed: non-negative integer; with the config it determines every byte of the output.
-        categories: categories to draw (subset of ``fsnet.constants.CATEGORIES``).
-        models: model library settings.
+        categories: categories to draw (subset of ``fsnet.constants.CATEGORIES``; NOCS only).
+        models: model library settings (NOCS only).
+        bop: objects and BOP settings (BOP only).
         camera: image size and intrinsics.
         scene: scene and viewpoint sampling.
         effects: apply the depth sensor model (False: clean depth, only quantised to mm).
         sensor: the depth sensor model (each effect has its own switch).
         min_visible_px: objects with fewer visible pixels are not annotated (background in the mask).
         view_tries: viewpoints drawn per frame until one shows an annotated object (else the last is kept).
-        handle_min_px: visible handle pixels needed for ``handle_visibility = 1`` of a mug.
+        handle_min_px: visible handle pixels needed for ``handle_visibility = 1`` of a mug (NOCS only).
         color_noise_std: Gaussian noise added to the colour image, 8-bit levels (0: none).
         smooth_shading: interpolate vertex normals (split at creases) instead of flat facets.
         crease_angle_deg: faces meeting at a larger angle keep separate normals (smooth shading).
-        write_coord: write the NOCS maps (``NNNN_coord.png``).
+        write_coord: write the NOCS maps (``NNNN_coord.png``; NOCS only).
         workers: processes (None: every available core; 1: in this process).
         overwrite: replace an existing dataset written by fsnet-synth.
         resume: complete an interrupted run (same config), skipping complete frames.
@@ -149,12 +207,14 @@ class SynthConfig:
     """
 
     root: str
+    format: str = "nocs"
     train_frames: int = 1000
     test_frames: int = 250
     frames_per_scene: int = 20
     seed: int = 0
     categories: tuple[str, ...] = CATEGORIES
     models: ModelsConfig = field(default_factory=ModelsConfig)
+    bop: BopConfig = field(default_factory=BopConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     effects: bool = True
@@ -176,7 +236,8 @@ class SynthConfig:
         put("root", str(self.root))
         cats = (self.categories,) if isinstance(self.categories, str) else tuple(self.categories)
         put("categories", tuple(str(c) for c in cats))
-        for name, cls in (("models", ModelsConfig), ("camera", CameraConfig), ("scene", SceneConfig)):
+        for name, cls in (("models", ModelsConfig), ("bop", BopConfig), ("camera", CameraConfig),
+                          ("scene", SceneConfig)):
             value = getattr(self, name)
             if isinstance(value, Mapping):
                 _check_keys(value, cls, name)
@@ -191,6 +252,7 @@ class SynthConfig:
                              f"{type(self.sensor).__name__}")
         checks = {
             "root": bool(self.root),
+            "format": self.format in FORMATS,
             "train_frames": _is_int(self.train_frames) and self.train_frames >= 0,
             "test_frames": _is_int(self.test_frames) and self.test_frames >= 0
             and self.train_frames + self.test_frames > 0,
@@ -210,7 +272,8 @@ class SynthConfig:
         if bad:
             values = ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
             raise ValueError(f"SynthConfig: invalid {values} (frame counts and pixel counts are integers "
-                             f">= 0 resp. >= 1, not both splits empty; categories a subset of {CATEGORIES}; "
+                             f">= 0 resp. >= 1, not both splits empty; format one of {FORMATS}; "
+                             f"categories a subset of {CATEGORIES}; "
                              f"overwrite and resume exclude each other)")
 
     @classmethod
@@ -238,9 +301,11 @@ class SynthConfig:
         return cls(**values)
 
     def identity(self) -> dict[str, Any]:
-        """The content-defining config as plain JSON data (no run keys): stored in the dataset card."""
+        """The content-defining config as plain JSON data (no run keys, nothing only the other format
+        reads): stored in the dataset card."""
         data = asdict(self)
-        for key in RUN_KEYS:
+        other = [k for fmt, keys in FORMAT_KEYS.items() if fmt != self.format for k in keys]
+        for key in (*RUN_KEYS, *other):
             data.pop(key)
         return json.loads(json.dumps(data))
 

@@ -1,19 +1,19 @@
-"""Synthetic RGB-D datasets in the NOCS-REAL layout: the run over the output folder.
+"""Synthetic RGB-D datasets: the run over the output folder.
 
-A dataset mirrors NOCS-REAL: ``Real/{train,test}/scene_K/NNNN_*`` with several viewpoints of one table-top
-arrangement per scene (train scenes use the library's train models, test scenes its test models), the
-preprocessed ``NNNN_label.pkl`` of every frame, ``Real/{train,test}_list.txt``, the models as
-``obj_models/real_{train,test}/*.obj`` and a ``dataset_card.json`` holding the generator config, the
-seed and the counts. Everything goes through :mod:`fsnet.formats.nocs`.
+A dataset holds several viewpoints of one table-top arrangement per scene, train and test scenes apart, in
+the layout the config's ``format`` names: ``nocs`` mirrors NOCS-REAL (:mod:`fsnet.synth.nocs_output`;
+train scenes use the library's train models, test scenes its test models), ``bop`` the BOP layout of
+LINEMOD (:mod:`fsnet.synth.bop_output`; the same instance-level objects in both splits). Both get a
+``dataset_card.json`` holding the generator config, the seed and the counts.
 
 This module plans the frames, checks the output folder (refuse, overwrite, resume), runs the frame workers
-of :mod:`fsnet.synth.frame` in this process or a pool, and writes the split lists and the card. What a
-frame contains is described there; the config is :class:`fsnet.synth.config.SynthConfig`.
+of :mod:`fsnet.synth.frame` in this process or a pool, and has the output format write what needs every
+frame and the card. The config is :class:`fsnet.synth.config.SynthConfig`.
 
 Determinism: frames depend on ``(seed, split, scene, frame)`` only, so the files are byte-identical for any
-number of workers and a run can be resumed frame by frame. Frames are written by
-:func:`fsnet.formats.nocs.write_frame` (atomic files, label last): a frame is complete iff its label
-exists, so an interrupted run never leaves a frame that looks complete but is not.
+number of workers and a run can be resumed frame by frame. Each format writes a frame atomically with its
+completion marker last (NOCS: the label; BOP: the image's entry in ``scene_gt_info.json``), so an
+interrupted run never leaves a frame that looks complete but is not.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import json
 import logging
 import multiprocessing as mp
 import os
-import shutil
 import signal
 import sys
 from collections.abc import Mapping, Sequence
@@ -30,22 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import numpy as np
 from tqdm import tqdm
 
-from fsnet.constants import CATEGORIES, category_id
-from fsnet.formats.nocs import (
-    DATASET_CARD,
-    MODELS_DIR,
-    SPLITS,
-    SUBSET_DIR,
-    models_dir,
-    write_dataset_card,
-    write_split_list,
-)
+from fsnet.formats.nocs import DATASET_CARD, write_dataset_card
 from fsnet.synth.config import SynthConfig
-from fsnet.synth.frame import FrameSummary, FrameWorker
-from fsnet.synth.shape_library import ShapeLibrary, export_obj
+from fsnet.synth.frame import FrameWorker, library_for, output_for
+from fsnet.synth.output import FrameSummary, SynthOutput
+from fsnet.synth.shape_library import ShapeLibrary
 from fsnet.utils.atomic import TEMP_GLOB
 
 log = logging.getLogger(__name__)
@@ -142,20 +132,16 @@ def _fsnet_version() -> str:
         return "unknown"
 
 
-def _remove_generated(root: Path) -> None:
+def _remove_generated(root: Path, output: SynthOutput) -> None:
     """Remove what fsnet-synth writes (nothing else) from ``root``."""
-    shutil.rmtree(root / SUBSET_DIR, ignore_errors=True)
-    for split in SPLITS:
-        shutil.rmtree(models_dir(root, split), ignore_errors=True)
-    if (root / MODELS_DIR).is_dir() and not any((root / MODELS_DIR).iterdir()):
-        (root / MODELS_DIR).rmdir()
+    output.remove_generated(root)
     (root / DATASET_CARD).unlink(missing_ok=True)
 
 
-def _remove_temp_files(root: Path) -> int:
+def _remove_temp_files(root: Path, output: SynthOutput) -> int:
     """Delete temporary files an interrupted writer left behind; returns how many."""
     n = 0
-    for base in (root / SUBSET_DIR, *(models_dir(root, s) for s in SPLITS)):
+    for base in output.temp_dirs(root):
         if base.is_dir():
             for path in base.rglob(TEMP_GLOB):  # the atomic writer's hidden temporary names
                 path.unlink(missing_ok=True)
@@ -163,7 +149,7 @@ def _remove_temp_files(root: Path) -> int:
     return n
 
 
-def _prepare_root(root: Path, cfg: SynthConfig) -> None:
+def _prepare_root(root: Path, cfg: SynthConfig, output: SynthOutput) -> None:
     """Refuse, clear (overwrite) or accept (fresh, resume) the output folder; see :func:`generate_dataset`."""
     if root.exists() and not root.is_dir():
         raise DatasetExistsError(f"{root}: exists and is not a folder; choose another root=")
@@ -172,7 +158,7 @@ def _prepare_root(root: Path, cfg: SynthConfig) -> None:
         return
     card = _read_card(root)
     ours = card is not None and card.get("generator") == GENERATOR
-    ours_layout = any((root / name).exists() for name in (SUBSET_DIR, MODELS_DIR, DATASET_CARD))
+    ours_layout = output.looks_like_dataset(root)
     listing = ", ".join(entries[:6]) + (", ..." if len(entries) > 6 else "")
     if cfg.overwrite:
         if ours_layout and not ours:
@@ -180,7 +166,7 @@ def _prepare_root(root: Path, cfg: SynthConfig) -> None:
                 f"{root} holds data that fsnet-synth did not write (no {DATASET_CARD} from it: {listing}); "
                 f"refusing to delete it even with overwrite=true. Remove it yourself or choose another root=")
         log.info("overwrite=true: removing the previous dataset in %s", root)
-        _remove_generated(root)
+        _remove_generated(root, output)
         return
     if cfg.resume:
         if not ours:
@@ -195,7 +181,7 @@ def _prepare_root(root: Path, cfg: SynthConfig) -> None:
                 f"{root} was generated with a different config, so resume=true would mix two datasets: "
                 + "; ".join(diffs[:10]) + ("; ..." if len(diffs) > 10 else "")
                 + ". Use the same config to resume, or overwrite=true to start over")
-        removed = _remove_temp_files(root)
+        removed = _remove_temp_files(root, output)
         if removed:
             log.info("resume: removed %d temporary file(s) of the interrupted run", removed)
         return
@@ -204,44 +190,27 @@ def _prepare_root(root: Path, cfg: SynthConfig) -> None:
         f"resume=true to complete an interrupted run with the same config, or choose another root=")
 
 
-def _card(cfg: SynthConfig, library: ShapeLibrary,
+def _card(cfg: SynthConfig, output: SynthOutput,
           summaries: Sequence[FrameSummary] | None) -> dict[str, Any]:
     cam = cfg.camera.camera()
     card: dict[str, Any] = {
         "generator": GENERATOR,
         "format_version": FORMAT_VERSION,
         "fsnet_version": _fsnet_version(),
-        "description": "Synthetic table-top RGB-D frames in the NOCS-REAL layout with the preprocessed "
-                       "labels (procedurally generated category models, z-buffer rendering, simulated "
-                       "depth sensor).",
         "complete": summaries is not None,
         "seed": cfg.seed,
         "config": cfg.identity(),
         "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width,
                    "height": cam.height},
-        "depth_unit_m": 0.001,
     }
-    counts: dict[str, Any] = {}
+    card.update(output.card(summaries))
     for split, n in (("train", cfg.train_frames), ("test", cfg.test_frames)):
-        entry: dict[str, Any] = {
-            "frames": n,
-            "scenes": len(scene_plan(n, cfg.frames_per_scene)),
-            "models": {c: len(library.of_category(c, split)) for c in cfg.categories},
-        }
-        if summaries is not None:
-            ids = np.array([i for s in summaries if s.split == split for i in s.class_ids], dtype=np.int64)
-            per = np.bincount(ids - 1, minlength=len(CATEGORIES)) if len(ids) else np.zeros(len(CATEGORIES))
-            entry["instances"] = {c: int(per[category_id(c) - 1]) for c in cfg.categories}
-            entry["instances_total"] = int(len(ids))
-            entry["frames_without_instances"] = sum(1 for s in summaries
-                                                    if s.split == split and not s.class_ids)
-        counts[split] = entry
-    card["counts"] = counts
+        card["counts"][split].update(frames=n, scenes=len(scene_plan(n, cfg.frames_per_scene)))
     return card
 
 
 def generate_dataset(cfg: SynthConfig | Mapping[str, Any]) -> Path:
-    """Generate (or complete, or regenerate) a synthetic dataset in the NOCS-REAL layout.
+    """Generate (or complete, or regenerate) a synthetic dataset in the layout ``cfg.format`` names.
 
     An existing non-empty ``root`` is refused unless ``overwrite`` (removes what fsnet-synth wrote there
     before; data it did not write is never deleted) or ``resume`` (same config required; complete frames
@@ -263,16 +232,17 @@ def generate_dataset(cfg: SynthConfig | Mapping[str, Any]) -> Path:
     """
     cfg = SynthConfig.from_mapping(cfg)
     root = Path(cfg.root)
-    library = cfg.models.library(cfg.categories, cfg.seed)
+    library = library_for(cfg)
+    output = output_for(cfg, library)
     for split, n in (("train", cfg.train_frames), ("test", cfg.test_frames)):
         if n and not library.split(split):
             raise ValueError(f"{n} {split} frames requested but there are no {split} models "
                              f"(models.{split}_per_category = 0 and no models.{split}_dir)")
     cfg.camera.camera()  # validates the intrinsics before anything is touched
-    _prepare_root(root, cfg)
+    _prepare_root(root, cfg, output)
     root.mkdir(parents=True, exist_ok=True)
-    write_dataset_card(root, _card(cfg, library, None))  # marks the folder as ours, incomplete
-    export_obj(library, root)
+    write_dataset_card(root, _card(cfg, output, None))  # marks the folder as ours, incomplete
+    output.write_models(root)
 
     tasks = frame_tasks(cfg)
     workers = min(cfg.workers or available_cores(), len(tasks))
@@ -284,6 +254,7 @@ def generate_dataset(cfg: SynthConfig | Mapping[str, Any]) -> Path:
             worker = FrameWorker(cfg, library)
             for task in tasks:
                 summaries.append(worker(task))
+                output.record(summaries[-1])
                 bar.update()
         else:
             # Not fork: the caller may hold threads (tqdm's monitor, torch) that a forked child inherits
@@ -297,12 +268,12 @@ def generate_dataset(cfg: SynthConfig | Mapping[str, Any]) -> Path:
                 # In order, one frame per message: frames are independent, so results match workers=1.
                 for summary in pool.imap(_process_task, tasks, chunksize=1):
                     summaries.append(summary)
+                    output.record(summary)
                     bar.update()
     finally:
         bar.close()
-    for split in SPLITS:
-        write_split_list(root, split, [s.name for s in summaries if s.split == split])
-    write_dataset_card(root, _card(cfg, library, summaries))
+    output.finish(root, summaries)
+    write_dataset_card(root, _card(cfg, output, summaries))
     skipped = sum(s.skipped for s in summaries)
     log.info("%s: %d frames (%d kept from before) in %s", GENERATOR, len(summaries), skipped, root)
     return root

@@ -64,7 +64,8 @@ class SceneConfig:
         distinct_categories: draw a scene's categories without replacement while there are enough.
         distractors: (min, max) distractor objects (simple shapes of no category) per scene.
         distractor_size_m: (min, max) bounding-box diagonal of a distractor.
-        scale_jitter: an object's diagonal is its category's mean-size diagonal times U(1 - j, 1 + j).
+        scale_jitter: an object's diagonal is its category's mean-size diagonal times U(1 - j, 1 + j)
+            (objects of one true size, ``ShapeModel.size_m``, keep it).
         tilt_prob: probability that an object is tilted.
         tilt_deg: (min, max) tilt angle about a random horizontal axis.
         lying_prob: probability that an object of ``lying_categories`` lies on its side (checked first).
@@ -153,7 +154,7 @@ class PlacedObject:
         instance_id: id of its pixels in the rendered instance buffer (annotated objects 1..N, distractors
             after them).
         name: model name (the .obj file stem) of an annotated object; ``distractor_<k>`` otherwise.
-        category: NOCS category, or None for a distractor.
+        category: the class (NOCS category or instance-level object name), or None for a distractor.
         mesh: normalised mesh, model frame (bounding box centred on the origin, diagonal 1).
         face_parts: (F,) int part index per face.
         part_names: name of each part index.
@@ -477,7 +478,8 @@ def sample_scene(models: Sequence[ShapeModel], rng: np.random.Generator,
     by_cat: dict[str, list[ShapeModel]] = {}
     for m in models:
         by_cat.setdefault(m.category, []).append(m)
-    cats = [c for c in CATEGORIES if c in by_cat]
+    # NOCS categories in NOCS order, other classes (instance-level objects) in the order of `models`.
+    cats = sorted(by_cat, key=lambda c: CATEGORIES.index(c) if c in CATEGORIES else len(CATEGORIES))
 
     n = int(rng.integers(config.objects[0], config.objects[1] + 1))
     if config.distinct_categories:
@@ -491,7 +493,10 @@ def sample_scene(models: Sequence[ShapeModel], rng: np.random.Generator,
         pool = [m for m in by_cat[cat] if m.name not in used] or by_cat[cat]
         model = pool[int(rng.integers(len(pool)))]
         used.add(model.name)
-        scale = category_diagonal_m(cat) * rng.uniform(1.0 - config.scale_jitter, 1.0 + config.scale_jitter)
+        if model.size_m is not None:  # an object of one true size
+            scale = float(model.size_m)
+        else:
+            scale = category_diagonal_m(cat) * rng.uniform(1.0 - config.scale_jitter, 1.0 + config.scale_jitter)
         cands.append(_candidate(rng, model.name, cat, model.mesh, model.face_parts, model.part_names, scale,
                                 config))
     n_dis = int(rng.integers(config.distractors[0], config.distractors[1] + 1))

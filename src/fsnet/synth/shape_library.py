@@ -1,8 +1,9 @@
 """Collections of normalised object models: generated, or read from a folder of the user's meshes.
 
 A :class:`ShapeLibrary` holds :class:`fsnet.synth.shapes.ShapeModel` objects split into train and
-test instances. :func:`export_obj` writes them in the NOCS layout
-(``ROOT/obj_models/real_{train,test}/<name>.obj``) and :func:`save_shape_gallery` draws a PNG overview.
+test instances (category level), or instance-level objects present in both splits. :func:`export_obj`
+writes them in the NOCS layout (``ROOT/obj_models/real_{train,test}/<name>.obj``) and
+:func:`save_shape_gallery` draws a PNG overview.
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ import numpy as np
 import trimesh
 
 from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, category_id
+from fsnet.formats.bop.paths import model_name
 from fsnet.formats.nocs import SPLITS, models_dir
 from fsnet.synth.shapes import ShapeModel, estimate_handle_faces, make_model, normalise_mesh
 from fsnet.utils.atomic import atomic_write_bytes
 
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply")
+_OBJECT_FILE = re.compile(r"obj_(\d{6})")
 
 
 class ShapeLibrary:
@@ -38,8 +41,9 @@ class ShapeLibrary:
                 raise ValueError(f"ShapeLibrary holds ShapeModel objects, got {type(m).__name__}")
             if m.name in seen:
                 raise ValueError(f"duplicate model name {m.name!r}")
-            if m.split not in SPLITS:
-                raise ValueError(f"model {m.name!r} has split {m.split!r}; expected one of {SPLITS}")
+            if m.split is not None and m.split not in SPLITS:
+                raise ValueError(f"model {m.name!r} has split {m.split!r}; expected one of {SPLITS} or None "
+                                 f"(both)")
             seen.add(m.name)
         self._by_name = {m.name: m for m in self._models}
 
@@ -136,6 +140,44 @@ class ShapeLibrary:
             raise ValueError(f"several files map to the model names {clash}; rename them")
         return cls(models)
 
+    @classmethod
+    def from_object_folder(cls, path: str | os.PathLike, unit_m: float = 0.001) -> ShapeLibrary:
+        """Read the user's instance-level objects: ``obj_OOOOOO.ply|.obj`` files named as BOP names models.
+
+        Each mesh is one object (its own class, in both splits) with id ``OOOOOO`` and its true size: the
+        bounding-box diagonal times ``unit_m``. Meshes are normalised like every model (bounding box
+        centred), so the models the generator writes are the user's meshes re-centred on their box.
+
+        Args:
+            path: the folder (e.g. a BOP data set's ``models/``); other files are ignored.
+            unit_m: metres per mesh unit (BOP: millimetres, 0.001).
+
+        Raises:
+            ValueError: missing folder, no matching meshes, an id given twice, an unreadable mesh.
+        """
+        root = Path(path)
+        if not root.is_dir():
+            raise ValueError(f"object mesh folder {root} does not exist or is not a folder")
+        if not unit_m > 0:
+            raise ValueError(f"unit_m: expected metres per mesh unit > 0, got {unit_m}")
+        files = sorted(f for f in root.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES
+                       and _OBJECT_FILE.fullmatch(f.stem))
+        if not files:
+            raise ValueError(f"no object meshes in {root}; expected files obj_OOOOOO.ply or .obj (BOP names)")
+        ids = [int(_OBJECT_FILE.fullmatch(f.stem).group(1)) for f in files]
+        twice = sorted({i for i in ids if ids.count(i) > 1})
+        if twice:
+            raise ValueError(f"{root}: object ids {twice} have more than one mesh file")
+        models = []
+        for obj_id, f in sorted(zip(ids, files, strict=True)):
+            m = _load_user_model(f, "object", None, root)
+            name = model_name(obj_id)
+            diag = 1.0 / m.normalisation.scale  # the mesh's own bounding-box diagonal, mesh units
+            models.append(ShapeModel(name=name, category=name, split=None, mesh=m.mesh, face_parts=m.face_parts,
+                                     part_names=m.part_names, normalisation=m.normalisation, source=m.source,
+                                     size_m=float(diag * unit_m), object_id=obj_id))
+        return cls(models)
+
     @property
     def models(self) -> tuple[ShapeModel, ...]:
         """All models, in library order."""
@@ -148,10 +190,10 @@ class ShapeLibrary:
         return tuple(c for c in CATEGORIES if c in have)
 
     def split(self, split: str) -> tuple[ShapeModel, ...]:
-        """Models of one split (``"train"`` or ``"test"``)."""
+        """Models of one split (``"train"`` or ``"test"``), including those of both splits (split None)."""
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-        return tuple(m for m in self._models if m.split == split)
+        return tuple(m for m in self._models if m.split in (split, None))
 
     def of_category(self, category: str, split: str | None = None) -> tuple[ShapeModel, ...]:
         """Models of one category, optionally of one split."""
@@ -181,7 +223,7 @@ def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "model"
 
 
-def _load_user_model(file: Path, category: str, split: str, root: Path) -> ShapeModel:
+def _load_user_model(file: Path, category: str, split: str | None, root: Path) -> ShapeModel:
     """Read and normalise one user mesh; errors name the file."""
     try:
         mesh = trimesh.load(file, force="mesh")

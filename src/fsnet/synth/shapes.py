@@ -682,25 +682,31 @@ class ShapeModel:
 
     Attributes:
         name: unique model name (``bottle_train_003``), also the file stem on export.
-        category: NOCS category name.
-        split: ``"train"`` or ``"test"``.
+        category: the class scenes draw by: a NOCS category name, or for an instance-level object its own
+            name (each object is its own class).
+        split: ``"train"`` or ``"test"``; None for an instance-level object, which appears in both.
         mesh: normalised mesh (bounding box centred, diagonal 1).
         face_parts: (F,) int index into ``part_names`` per face.
         part_names: names of the parts (``("body", "handle")`` for a generated mug).
         params: builder parameters (empty for user meshes).
         normalisation: what :func:`normalise_mesh` applied.
         source: file the mesh came from (user meshes) or ``None``.
+        size_m: metric bounding-box diagonal of an object with one true size (instance-level data); None:
+            scenes draw the size around the category's mean size.
+        object_id: the object's id in an instance-level dataset (BOP ``obj_id``), else None.
     """
 
     name: str
     category: str
-    split: str
+    split: str | None
     mesh: trimesh.Trimesh
     face_parts: np.ndarray
     part_names: tuple[str, ...]
     params: Params = field(default_factory=dict)
     normalisation: Normalisation | None = None
     source: str | None = None
+    size_m: float | None = None
+    object_id: int | None = None
 
     @property
     def extents(self) -> np.ndarray:
