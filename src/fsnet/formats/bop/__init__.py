@@ -1,11 +1,14 @@
-"""The BOP data set format (LINEMOD, LM-O and the project's synthetic LINEMOD-like data), one concept per module.
+"""The BOP data set format (LINEMOD, LM-O and the project's synthetic instance-level data), one concept per
+module:
 
-- :mod:`.paths`: where each file lives;
-- :mod:`.ply`: the PLY models;
+- :mod:`.paths`: where each file of the layout lives (names, ids, folders);
+- :mod:`.ply`: PLY meshes (the object models), read and written;
 - :mod:`.models_info`: ``models_info.json`` (diameters, extents, symmetries);
 - :mod:`.layout`: the reader (:class:`BopLayout`, :class:`BopScene`, :class:`BopImage`, test targets);
 - :mod:`.check`: checking a folder (``fsnet-data check``);
-- :mod:`.results`: BOP results CSV files (``fsnet-score --bop``).
+- :mod:`.results`: BOP results CSV files (``fsnet-score --bop``);
+- :mod:`.writer`: writing models, ``models_info.json``, ``camera.json``, images, masks, the per-scene JSON
+  files and ``test_targets_bop19.json`` (used by fsnet-synth).
 """
 
 from fsnet.formats.bop.check import (

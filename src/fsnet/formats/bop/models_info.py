@@ -7,6 +7,8 @@
      "10": {..., "symmetries_discrete": [[r11, r12, r13, t1, r21, ..., 0, 0, 0, 1]]},
      "3": {..., "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}}
 
+:class:`ModelInfo` is one entry, read (:func:`read_models_info`) or computed from a model's vertices and
+written (:meth:`ModelInfo.from_vertices`, :meth:`ModelInfo.to_json`; the writer writes the file).
 ``symmetries_discrete`` lists 4x4 transforms, row-major, flattened to 16 numbers (translation in mm), that
 map the model onto itself (the identity is not listed); ``symmetries_continuous`` lists axes (through
 ``offset``, mm) about which any rotation maps the model onto itself. The rotations of published files are
@@ -17,15 +19,46 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 ROTATION_TOL = 1e-3
 """Largest |R^T R - I| and |det R - 1| accepted for a discrete symmetry's rotation."""
+
+
+def json_floats(values: Any, shape: tuple[int, ...], name: str) -> list[float]:
+    """``values`` as a flat list of JSON floats, checked for ``shape`` and finiteness (``name`` in the error);
+    ``-0.0`` becomes ``0.0``."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values of shape {shape}, got {np.shape(values)}")
+    return (arr.reshape(-1) + 0.0).tolist()  # + 0.0: no "-0.0" in the files
+
+
+
+def max_pairwise_distance(points: np.ndarray, chunk: int = 2048) -> float:
+    """Largest distance between two of the (N, 3) points (bop_toolkit's model diameter), exactly.
+
+    The farthest pair are vertices of the convex hull, so only those are compared (all points when the set
+    is flat and has no 3D hull).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"points: expected finite (N >= 1, 3) coordinates, got shape {pts.shape}")
+    try:
+        pts = pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        pass  # coplanar or too few points: compare them all
+    best = 0.0
+    for i in range(0, len(pts), chunk):
+        d2 = ((pts[i:i + chunk, None, :] - pts[None, :, :]) ** 2).sum(-1)
+        best = max(best, float(d2.max()))
+    return float(np.sqrt(best))
 
 
 @dataclass(frozen=True)
@@ -47,6 +80,32 @@ class ModelInfo:
     size: tuple[float, float, float]
     symmetries_discrete: tuple[np.ndarray, ...] = ()
     symmetries_continuous: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+
+    @classmethod
+    def from_vertices(cls, vertices_mm: np.ndarray, symmetries_discrete: Sequence[np.ndarray] = (),
+                      symmetries_continuous: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> ModelInfo:
+        """Diameter and extents of (V, 3) model vertices in millimetres, with the given symmetries."""
+        v = np.asarray(vertices_mm, dtype=np.float64)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        return cls(max_pairwise_distance(v), tuple(lo.tolist()), tuple((hi - lo).tolist()),
+                   tuple(np.asarray(s, dtype=np.float64) for s in symmetries_discrete),
+                   tuple((np.asarray(a, dtype=np.float64), np.asarray(o, dtype=np.float64))
+                         for a, o in symmetries_continuous))
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of ``models_info.json`` (symmetry keys only when there are symmetries)."""
+        out: dict[str, Any] = {"diameter": float(self.diameter)}
+        for axis, lo, size in zip("xyz", json_floats(self.min, (3,), "min"), json_floats(self.size, (3,), "size"),
+                                  strict=True):
+            out[f"min_{axis}"], out[f"size_{axis}"] = lo, size
+        if self.symmetries_discrete:
+            out["symmetries_discrete"] = [json_floats(s, (4, 4), "symmetries_discrete")
+                                          for s in self.symmetries_discrete]
+        if self.symmetries_continuous:
+            out["symmetries_continuous"] = [
+                {"axis": json_floats(a, (3,), "axis"), "offset": json_floats(o, (3,), "offset")}
+                for a, o in self.symmetries_continuous]
+        return out
 
     @property
     def symmetric(self) -> bool:
