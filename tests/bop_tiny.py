@@ -1,6 +1,6 @@
 """A tiny BOP-layout dataset written by hand, file by file, in the real conventions (not with fsnet's writer):
 two objects (1, a box; 10, a box marked 2-fold symmetric about z, like LINEMOD's eggbox), an 80x60 camera,
-``train`` and ``test`` splits of two scenes each.
+``train`` (three scenes) and ``test`` (two) splits.
 
 Conventions followed exactly (``docs/data_formats.md``): JSON keys are ids as strings; ``scene_gt`` and
 ``scene_gt_info`` hold one list entry per instance, aligned by index; rotations row-major, translations and
@@ -31,7 +31,9 @@ HALF_TURN_Z = np.array([[-1.0, 0, 0], [0, -1, 0], [0, 0, 1]])
 SCENES = {
     "train": {1: {0: [(1, np.eye(3), (-80.0, -40.0, 500.0)), (10, np.eye(3), (60.0, 30.0, 550.0))],
                   1: [(1, HALF_TURN_Z, (-60.0, 20.0, 520.0))]},
-              2: {0: [(10, HALF_TURN_Z, (0.0, 0.0, 480.0))]}},
+              2: {0: [(10, HALF_TURN_Z, (0.0, 0.0, 480.0))]},
+              3: {0: [(1, np.eye(3), (-40.0, 0.0, 470.0)), (10, HALF_TURN_Z, (60.0, 0.0, 500.0))],
+                  1: [(1, HALF_TURN_Z, (40.0, -20.0, 510.0)), (10, np.eye(3), (-70.0, 20.0, 540.0))]}},
     "test": {1: {0: [(1, np.eye(3), (-50.0, 10.0, 500.0)), (10, np.eye(3), (70.0, -20.0, 530.0))],
                  3: [(10, HALF_TURN_Z, (20.0, 20.0, 510.0))]},
              2: {5: [(1, HALF_TURN_Z, (30.0, -30.0, 490.0))]}},

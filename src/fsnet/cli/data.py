@@ -3,6 +3,7 @@
 Examples::
 
     fsnet-data check data/NOCS                   # every frame of train and test
+    fsnet-data check data/lm                     # a BOP folder (LINEMOD): every split, scene and image
     fsnet-data check data/NOCS --split test
     fsnet-data preview data/NOCS --split test --frames 0 1 2 --out previews/
     fsnet-data samples data/NOCS --out previews/ --n 6   # training point samples before/after deformation
@@ -19,7 +20,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from fsnet.cli.data_bop import run_bop_check
 from fsnet.constants import CATEGORIES, MASK_BACKGROUND, NUM_CATEGORIES, category_name
+from fsnet.formats.bop import is_bop_root
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
 from fsnet.formats.nocs import (
     DATASET_CARD,
@@ -336,10 +339,13 @@ def build_parser() -> argparse.ArgumentParser:
                            "against masks, and that the models exist. Prints one '<file>: <problem>' line "
                            f"per problem and a summary; exits 1 on problems. Also reads {DATASET_CARD} "
                            "if present.")
-    check.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/)")
-    check.add_argument("--split", choices=(*SPLITS, "all"), default="all")
-    check.add_argument("--bbox-tol", type=int, default=DEFAULT_BBOX_TOL_PX,
-                       help="pixels a label box may differ from its mask's extent (default %(default)s)")
+    check.add_argument("root", type=Path, help="dataset root (holding Real/ and obj_models/, or a BOP folder: "
+                       "models/, camera.json and split folders)")
+    check.add_argument("--split", default="all", help=f"{', '.join(SPLITS)} or all (a BOP folder: any split "
+                       "folder, e.g. train_pbr)")
+    check.add_argument("--bbox-tol", type=int, default=None,
+                       help=f"pixels a label box may differ from its mask's extent (default {DEFAULT_BBOX_TOL_PX}; "
+                       "BOP 1)")
     check.add_argument("--rot-tol", type=float, default=DEFAULT_ROT_TOL,
                        help="tolerance of |R^T R - I| and |det R - 1| (default %(default)s)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -365,11 +371,18 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``fsnet-data``; returns the exit code (2 on usage errors)."""
     args = build_parser().parse_args(argv)
     if args.command == "check":
-        if args.bbox_tol < 0 or args.rot_tol <= 0:
+        if (args.bbox_tol is not None and args.bbox_tol < 0) or args.rot_tol <= 0:
             print("fsnet-data: error: --bbox-tol must be >= 0 and --rot-tol > 0", file=sys.stderr)
             return 2
-        return run_check(args.root, _splits(args.split), args.bbox_tol, args.rot_tol,
-                         progress=False if args.no_progress else None)
+        progress = False if args.no_progress else None
+        if is_bop_root(args.root):
+            return run_bop_check(args.root, args.split, args.bbox_tol, args.rot_tol, progress)
+        if args.split not in (*SPLITS, "all"):
+            print(f"fsnet-data: error: --split: expected one of {(*SPLITS, 'all')}, got {args.split!r}",
+                  file=sys.stderr)
+            return 2
+        bbox_tol = DEFAULT_BBOX_TOL_PX if args.bbox_tol is None else args.bbox_tol
+        return run_check(args.root, _splits(args.split), bbox_tol, args.rot_tol, progress=progress)
     try:
         if args.command == "samples":
             print(run_samples(args.root, args.out, args.n, args.seed))

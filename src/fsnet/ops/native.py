@@ -6,7 +6,7 @@ The extension holds the neighbour max of :func:`fsnet.ops.support_max`, :func:`f
 
 The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
 into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
-source version and CPU instruction set, which takes about a minute; later processes load it in well under
+source version, CPU instruction set and checkout, which takes about a minute; later processes load it in well under
 a second. :func:`native_kernel_error` says why it cannot be used, if it cannot.
 """
 
@@ -47,7 +47,9 @@ def _load() -> tuple[ModuleType | None, str | None]:
         capability = _cpu_capability()
         flags = _ARCH_FLAGS.get(capability, [])
         text = b"".join((SOURCE_DIR / f).read_bytes() for f in (*SOURCES, *HEADERS))
-        digest = hashlib.sha1(text + " ".join(flags).encode()).hexdigest()[:12]
+        # The source folder is part of the name: torch rebuilds an extension whose recorded source paths
+        # differ, so two checkouts sharing one cache would otherwise rebuild each other's build every run.
+        digest = hashlib.sha1(text + " ".join(flags).encode() + str(SOURCE_DIR.resolve()).encode()).hexdigest()[:12]
         module = cpp_extension.load(
             name=f"fsnet_gcn3d_{capability.lower()}_{digest}",
             sources=[str(SOURCE_DIR / f) for f in SOURCES],

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fsnet.formats.bop.layout import BopImage, BopLayout, BopScene
-from fsnet.formats.bop.models_info import ModelInfo
+from fsnet.formats.bop.models_info import ROTATION_TOL, ModelInfo
 from fsnet.formats.bop.paths import MODELS_DIR, MODELS_INFO_FILE, TEST_TARGETS_FILE
 from fsnet.formats.bop.ply import read_ply
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
@@ -22,8 +22,6 @@ from fsnet.geometry.boxes import box_2d_from_mask
 
 DEFAULT_BBOX_TOL_PX = 1
 """How far (pixels) ``bbox_visib`` may lie from its mask's extent (BOP computes both from the same mask)."""
-DEFAULT_ROT_TOL = 1e-3
-"""Largest |R^T R - I| and |det R - 1| of a ground-truth rotation (BOP files round to ~6 digits)."""
 EXTENT_TOL_MM = 1.0
 """How far ``models_info.json``'s min / size may lie from the model's vertices (mm)."""
 
@@ -53,7 +51,7 @@ def _rotation_off(R: np.ndarray) -> float:
 
 def check_image(image: BopImage, models_info: dict[int, ModelInfo] | None,
                 camera_hw: tuple[int, int] | None = None, bbox_tol: int = DEFAULT_BBOX_TOL_PX,
-                rot_tol: float = DEFAULT_ROT_TOL) -> ImageCheck:
+                rot_tol: float = ROTATION_TOL) -> ImageCheck:
     """Check one image: colour and depth files, sizes and dtypes, and per instance its object id, rotation,
     visible mask and the ``scene_gt_info`` numbers computed from it.
 

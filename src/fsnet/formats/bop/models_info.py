@@ -28,7 +28,8 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 ROTATION_TOL = 1e-3
-"""Largest |R^T R - I| and |det R - 1| accepted for a discrete symmetry's rotation."""
+"""Largest |R^T R - I| and |det R - 1| of a rotation in a BOP file (symmetries, poses, estimates): the files
+round them to about six digits."""
 
 
 def json_floats(values: Any, shape: tuple[int, ...], name: str) -> list[float]:

@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet.formats.bop.models_info import ROTATION_TOL
 from fsnet.utils.atomic import atomic_write_bytes
 
 HEADER: tuple[str, ...] = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
-ROTATION_TOL = 1e-3
-"""Largest |R^T R - I| and |det R - 1| accepted for an estimate's rotation (values are written rounded)."""
 
 
 @dataclass(frozen=True)
