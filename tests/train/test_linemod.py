@@ -24,7 +24,8 @@ def compose(overrides, root, out, *extra):
 
 
 def pose_overrides(root, out, *extra):
-    return [*tiny_overrides(root, out, "+experiment=linemod"), "data.objects=null", "data.val_split=test", "data.val_frames=2",
+    return [*tiny_overrides(root, out, "+experiment=linemod"), "data.objects=null", "data.val_split=test",
+            "data.val_frames=2",
             "data.train_points.min_object_points=5", "data.test_points.n_points=128", "data.batch_size=2", *extra]
 
 
@@ -44,7 +45,8 @@ def test_instance_level_training_tests_with_add_over_the_data_objects(tiny_bop, 
 
 def test_detector_on_bop_frames_and_pose_on_its_boxes(tiny_bop, tmp_path):
     root = tiny_bop[0]
-    cfg = compose(detector_overrides, root, tmp_path / "det", "+experiment=detector_tiny", "data=linemod_frames", "data.objects=null", "data.val_split=test",
+    cfg = compose(detector_overrides, root, tmp_path / "det", "+experiment=detector_tiny", "data=linemod_frames",
+                  "data.objects=null", "data.val_split=test",
                   "data.val_frames=1", "trainer.max_epochs=1", "trainer.num_sanity_val_steps=0",
                   "model.conf_threshold=0.0001", "model.max_detections=20", "model.detections_min_score=0.0",
                   "callbacks.model_checkpoint.monitor=null")
