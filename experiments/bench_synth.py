@@ -4,9 +4,10 @@ Generates the same dataset (640x480 NOCS-REAL camera, 5 objects per scene, senso
 1 worker and with N workers (default 2) in the same run, timing everything a user waits for: model library,
 scene sampling, rendering, labels, PNG/pickle writing and (for N > 1) starting the process pool. Checks that
 both runs wrote byte-identical files. The CPU time per frame of the 1-worker run tells what idle cores
-would give when the machine is shared (wall-clock figures then depend on the other load).
+would give when the machine is shared (wall-clock figures then depend on the other load). ``--format bop``
+times the BOP layout instead (the 13 LINEMOD-like objects; models, symmetries and silhouettes included).
 
-    python experiments/bench_synth.py [--frames 48] [--workers 2] [--width 640 --height 480]
+    python experiments/bench_synth.py [--frames 48] [--workers 2] [--width 640 --height 480] [--format bop]
 
 The last line printed is the figure: frames per second with N workers.
 """
@@ -20,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fsnet.synth.config import SynthConfig
+from fsnet.synth.config import FORMATS, SynthConfig
 from fsnet.synth.generate import available_cores, generate_dataset
 
 
@@ -43,14 +44,15 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--objects", type=int, default=5, help="annotated objects per scene")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--format", choices=FORMATS, default="nocs", help="layout written (default %(default)s)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_synth_") as tmp:
-        base = SynthConfig(root=str(Path(tmp) / "w1"), train_frames=args.frames, test_frames=0,
+        base = SynthConfig(root=str(Path(tmp) / "w1"), format=args.format, train_frames=args.frames, test_frames=0,
                            frames_per_scene=8, seed=args.seed,
                            camera={"width": args.width, "height": args.height},
                            scene={"objects": (args.objects, args.objects)}, workers=1, progress=False)
-        print(f"{args.frames} frames at {args.width}x{args.height}, {args.objects} objects + 0-3 distractors "
-              f"per scene, sensor effects on; {available_cores()} cores available, load average "
+        print(f"{args.format}: {args.frames} frames at {args.width}x{args.height}, {args.objects} objects + 0-3 "
+              f"distractors per scene, sensor effects on; {available_cores()} cores available, load average "
               f"{os.getloadavg()[0]:.2f}")
         t1, cpu1 = run(base)
         tn, _ = run(dataclasses.replace(base, root=str(Path(tmp) / "wn"), workers=args.workers))

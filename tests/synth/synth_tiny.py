@@ -1,4 +1,4 @@
-"""The small synthetic config the synth tests share (imported by name: pytest puts this folder on the path)."""
+"""The small synthetic configs the synth tests share (imported by name: pytest puts this folder on the path)."""
 
 from __future__ import annotations
 
@@ -14,3 +14,10 @@ def tiny(root: Path | str, **changes) -> SynthConfig:
                 workers=1, progress=False)
     base.update(changes)
     return SynthConfig(root=str(root), **base)
+
+
+def tiny_bop(root: Path | str, **changes) -> SynthConfig:
+    """The same size in the BOP layout, with 4 of the LINEMOD-like objects (two of them symmetric)."""
+    base = dict(format="bop", bop={"objects": [1, 5, 10, 11]}, scene={"objects": (2, 4)})
+    base.update(changes)
+    return tiny(root, **base)

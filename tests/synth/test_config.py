@@ -47,3 +47,17 @@ def test_yaml_mirrors_the_dataclass_and_presets_compose():
     assert nocs.camera.camera() == Camera.nocs_real()
     off = SynthConfig.from_mapping(compose_config("synth", ["effects=false", "sensor.noise=false"]))
     assert off.sensor_config() == type(off.sensor).none() and off.sensor.noise is False
+
+
+
+def test_linemod_presets_describe_the_bop_default():
+    demo = SynthConfig.from_mapping(compose_config("synth", ["+preset=linemod_demo"]))
+    assert demo.format == "bop" and demo.root.endswith("synthetic_linemod")
+    assert demo.bop.objects == (1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15) and demo.bop.depth_scale == 1.0
+    cam = demo.camera.camera()
+    assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height) == (572.4114, 573.57043, 325.2611,
+                                                                       242.04899, 640, 480)  # LINEMOD's
+    assert (demo.train_frames, demo.test_frames) == (1200, 200)
+    like = SynthConfig.from_mapping(compose_config("synth", ["+preset=linemod_like"]))
+    assert like.format == "bop" and like.camera == demo.camera and like.scene == demo.scene
+    assert like.train_frames > demo.train_frames and like.root != demo.root
