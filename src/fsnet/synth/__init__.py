@@ -1,5 +1,6 @@
-"""The project's synthetic RGB-D data in the NOCS layout: shapes, scenes, renderer, sensor effects, frames, and
-the dataset run (config, workers, output folder)."""
+"""The project's synthetic RGB-D data in the NOCS layout (category level) or the BOP layout (instance level):
+shapes and objects, scenes, renderer, sensor effects, per-format labels and files, frames, and the dataset
+run (config, workers, output folder)."""
 
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.generate import generate_dataset

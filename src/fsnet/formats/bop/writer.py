@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -105,7 +105,7 @@ class ModelInfo:
     min: tuple[float, float, float]
     size: tuple[float, float, float]
     symmetries_discrete: tuple[np.ndarray, ...] = ()
-    symmetries_continuous: tuple[tuple[np.ndarray, np.ndarray], ...] = field(default=())
+    symmetries_continuous: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
 
     @classmethod
     def from_vertices(cls, vertices_mm: np.ndarray, symmetries_discrete: Sequence[np.ndarray] = (),
