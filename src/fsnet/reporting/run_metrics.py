@@ -1,7 +1,8 @@
 """The ``metrics.json`` every fsnet-train run writes into its run folder after its test.
 
-Pose runs: the NOCS metric document of ``fsnet-score`` (:mod:`fsnet.metrics.metrics_document`, both IoU modes)
-plus ``"reconstruction"`` (:class:`fsnet.metrics.reconstruction.ReconstructionError` per class, 10^-3 m^2).
+Pose runs: the NOCS metric document of ``fsnet-score`` (:mod:`fsnet.metrics.metrics_document`, both IoU modes;
+on instance-level BOP data the ADD(-S) document of ``fsnet-score --bop`` instead) plus ``"reconstruction"``
+(:class:`fsnet.metrics.reconstruction.ReconstructionError` per class, 10^-3 m^2).
 Detector runs: ``"detection"`` (COCO box mAP: ``map``, ``map_50``, ``map_75``, ``per_class``). Both add::
 
     "run": {"experiment", "switches" (pose runs: 3DGC / DEF / OPR / DR), "seed", "data_root", "train_fraction",
@@ -59,8 +60,12 @@ def run_document(cfg: Mapping[str, Any], module: Any, trainer: Any, checkpoint_t
     """
     from fsnet.metrics.metrics_document import metrics_document
 
-    if hasattr(module, "last_metric_results"):  # the pose network
-        doc = metrics_document(module.last_metric_results.get("test", {}), module.last_num_frames.get("test", 0))
+    if hasattr(module, "last_metric_results"):  # the pose network: NOCS mAP, or ADD(-S) on instance-level data
+        if getattr(module, "evaluation", "nocs_map") == "add":
+            doc = dict(module.last_results.get("test", {}))
+        else:
+            doc = metrics_document(module.last_metric_results.get("test", {}),
+                                   module.last_num_frames.get("test", 0))
         doc["reconstruction"] = module.last_reconstruction.get("test", {})
         switches = ablation_switches(cfg)
     else:
