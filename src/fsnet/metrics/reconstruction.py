@@ -1,6 +1,6 @@
 """``ReconstructionError``: the Chamfer distance of FS-Net's observed-point reconstruction, per class.
 
-Per object: the symmetric squared Chamfer distance (mean reduction, :func:`fsnet.models.components.chamfer.
+Per object: the symmetric squared Chamfer distance (mean reduction, :func:`fsnet.ops.chamfer.
 chamfer_distance`) between the reconstructed points of the object points and the observed object points
 minus T, in metres^2; per class the mean over its objects. Reported x 1000, the unit of the paper's
 reconstruction table (Chamfer distance x 10^-3; docs/evaluation.md).
@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from fsnet.models.components.chamfer import chamfer_distance
+from fsnet.ops.chamfer import chamfer_distance
 
 REPORT_SCALE = 1e3
 """Values are reported in units of 10^-3 m^2."""

@@ -24,8 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fsnet.models.components.chamfer import chamfer_distance
 from fsnet.models.components.rotation_heads import box_corner_targets
+from fsnet.ops.chamfer import chamfer_distance
 
 LOSS_TERMS: tuple[str, ...] = ("seg", "rec", "rot", "res")
 

@@ -8,6 +8,7 @@
   :func:`spatial_order` (a Z-order curve to order work).
 - :func:`support_max`: the neighbour max of the 3DGC layers, native kernel or chunked torch ops.
 - :func:`gather_sum_`: gathered rows added in place, with ReLU (native kernel only).
+- :func:`chamfer_distance`: the weighted squared Chamfer distance (FS-Net's reconstruction loss and metric).
 - :mod:`~fsnet.ops.backend`: :data:`KERNEL_BACKENDS` and the rule of when the native kernel runs;
   :mod:`~fsnet.ops.native`: building and loading it.
 
@@ -16,6 +17,7 @@ Modules named like their op (``knn``, ``support_max``) are shadowed here by the 
 """
 
 from fsnet.ops.backend import KERNEL_BACKENDS, check_backend, native_applicable, use_native
+from fsnet.ops.chamfer import chamfer_distance
 from fsnet.ops.directions import neighbor_directions, unit_vectors
 from fsnet.ops.gather import flat_index, gather_points
 from fsnet.ops.gather_sum import gather_sum_

@@ -2,7 +2,6 @@
 YOLOv3 with its box coding, loss, post-processing, anchors and Darknet weights."""
 
 from fsnet.models.components.anchors import kmeans_anchors
-from fsnet.models.components.chamfer import chamfer_distance
 from fsnet.models.components.darknet_weights import load_darknet_weights, save_darknet_weights
 from fsnet.models.components.fsnet_net import FSNet, count_parameters
 from fsnet.models.components.gcn3d import GCN3DEncoder
@@ -11,5 +10,6 @@ from fsnet.models.components.rotation_heads import RotationHead
 from fsnet.models.components.yolo import YOLOv3
 from fsnet.models.components.yolo_loss import YoloLoss
 from fsnet.models.components.yolo_postprocess import postprocess
+from fsnet.ops.chamfer import chamfer_distance
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fsnet.models.components.chamfer import chamfer_distance, nearest_neighbors
+from fsnet.ops.chamfer import chamfer_distance, nearest_neighbors
 
 
 def brute_force(x, y, wx=None, wy=None, reduction="mean"):
