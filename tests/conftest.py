@@ -1,7 +1,8 @@
 """Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, a tiny
 NOCS-layout dataset (``nocs_tiny``) built once per module with private copies, and a tiny synthetic dataset
-(``tiny_root``) generated once per session, and the checkpoints of seconds-long FS-Net and detector runs on it
-(``pose_ckpt``, ``detector_ckpt``; :mod:`tiny_runs`)."""
+(``tiny_root``) generated once per session, the checkpoints of seconds-long FS-Net and detector runs on it
+(``pose_ckpt``, ``detector_ckpt``; :mod:`tiny_runs`), and a tiny BOP-layout dataset (``bop_tiny``) built once per
+module with private copies."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 import tiny_runs
+from bop_tiny import build_tiny_bop
 from fsnet.ops import native_kernel_error
 from fsnet.utils.config import compose_app_config, compose_config
 from nocs_tiny import build_tiny_nocs
@@ -101,3 +103,17 @@ def detector_ckpt(tiny_root, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("detector_run")
     train(tiny_runs.detector_config(tiny_root, out))
     return out / "run" / "checkpoints" / "last.ckpt"
+@pytest.fixture(scope="module")
+def tiny_bop(tmp_path_factory) -> tuple[Path, dict]:
+    """(root, what was written) of a tiny BOP dataset (``tests/bop_tiny.py``) built once per test module; do
+    not modify it."""
+    root = tmp_path_factory.mktemp("bop") / "LM"
+    return root, build_tiny_bop(root)
+
+
+@pytest.fixture
+def tiny_bop_copy(tiny_bop, tmp_path) -> Path:
+    """A private copy of the tiny BOP dataset that a test may break."""
+    root = tmp_path / "LM"
+    shutil.copytree(tiny_bop[0], root)
+    return root

@@ -9,6 +9,7 @@ import shutil
 import pytest
 import torch
 
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import PointConfig
 from fsnet.inference.checkpoint import (
     DESCRIPTION_KEY,
@@ -36,7 +37,9 @@ def test_training_writes_the_description_and_it_loads_weights_only(pose_ckpt, de
     assert PointConfig.from_mapping(pose["data"]["test_points"]) == expected
     assert pose["data"]["seed"] == 0 and pose["data"]["intrinsics"] is None
     detector = torch.load(detector_ckpt, weights_only=True)[DESCRIPTION_KEY]
-    assert detector["kind"] == "detector" and detector["data"] == {"image_size": [96, 128]}
+    assert pose["data"]["classes"] == ObjectClasses.nocs().to_plain()  # the data's classes
+    assert detector["kind"] == "detector" and detector["data"] == {"image_size": [96, 128],
+                                                                   "classes": ObjectClasses.nocs().to_plain()}
     assert detector["model"]["max_detections"] == 5  # post-processing settings are the model's
 
 

@@ -26,16 +26,17 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import hydra  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR, compose_app_config  # noqa: E402
 
 
 def dataset_markers() -> tuple[str, ...]:
-    """What makes a folder a dataset fsnet reads: the NOCS layout's frame folder."""
+    """What makes a folder a dataset fsnet reads: the NOCS layout's frame folder, a BOP folder's models."""
+    from fsnet.formats.bop.paths import MODELS_DIR, MODELS_INFO_FILE
     from fsnet.formats.nocs import SUBSET_DIR
 
-    return (SUBSET_DIR,)
+    return (SUBSET_DIR, f"{MODELS_DIR}/{MODELS_INFO_FILE}")
 
 
 def dataset_card(root: Path) -> dict[str, Any] | None:
@@ -65,8 +66,8 @@ def ensure_data(cfg: DictConfig) -> None:
     if present and not (resume and generate is not None):
         return  # the reader checks the rest (an incomplete real dataset is its to refuse)
     if generate is None:
-        raise FileNotFoundError(f"data.root={root}: no dataset there (expected {root / markers[0]}/...); "
-                                "check the path")
+        expected = " or ".join(str(root / m) for m in markers)
+        raise FileNotFoundError(f"data.root={root}: no dataset there (expected {expected}); check the path")
     if not resume and root.exists() and any(root.iterdir()):
         raise FileExistsError(f"data.root={root}: the folder is not empty but holds no dataset; fsnet-train "
                               "generates the synthetic default only into an absent or empty folder: empty it or "
@@ -76,8 +77,14 @@ def ensure_data(cfg: DictConfig) -> None:
     what = "completing the interrupted generation of" if resume else "generating"
     print(f"fsnet-train: {root}: {what} the synthetic default (fsnet-synth +preset={generate.preset})",
           file=sys.stderr)
-    generate_dataset(compose_app_config("synth", [f"+preset={generate.preset}", f"root={root}",
-                                                  f"resume={str(resume).lower()}", *generate.get("overrides", [])]))
+    from fsnet.synth.refusal import DatasetExistsError
+
+    try:
+        generate_dataset(compose_app_config("synth", [f"+preset={generate.preset}", f"root={root}",
+                                                      f"resume={str(resume).lower()}",
+                                                      *generate.get("overrides", [])]))
+    except DatasetExistsError as err:  # worded in fsnet-train's terms, not fsnet-synth's options
+        raise FileExistsError(err.worded("fsnet-train")) from None
 
 
 def datamodule_config(cfg: DictConfig) -> dict[str, Any]:
@@ -88,16 +95,55 @@ def datamodule_config(cfg: DictConfig) -> dict[str, Any]:
     return data
 
 
+CLASS_COUNT_KEYS: tuple[str, ...] = ("num_categories", "num_classes")
+"""The network arguments that hold the number of classes (FS-Net's one-hot, the detector's outputs)."""
+
+
+def set_classes_from_data(cfg: DictConfig, datamodule: Any) -> None:
+    """Give the network as many classes as the data holds (``model.net.num_categories`` / ``num_classes``, in
+    ``cfg`` itself, so that whatever records the config records it)."""
+    classes = getattr(datamodule, "classes", None)
+    net = cfg.model.get("net")
+    if classes is None or net is None:
+        return
+    key = next((k for k in CLASS_COUNT_KEYS if k in net), CLASS_COUNT_KEYS[0])
+    with open_dict(cfg):
+        net[key] = len(classes)
+
+
 TEST_CHECKPOINTS = ("best", "last")
 
 
+def resume_checkpoint(cfg: DictConfig) -> str | None:
+    """``ckpt_path``, with ``last`` meaning this run folder's ``last.ckpt`` when it exists (a requeued cluster job
+    resumes; a fresh one starts from scratch)."""
+    path = cfg.get("ckpt_path")
+    if path != "last":
+        return path
+    last = Path(cfg.callbacks.model_checkpoint.dirpath) / "last.ckpt"
+    return str(last) if last.is_file() else None
+
+
+def monitored_value(trainer) -> float | None:
+    """The best value of the checkpoint callback's monitored metric (what a Hydra sweeper optimises)."""
+    score = getattr(trainer.checkpoint_callback, "best_model_score", None)
+    return None if score is None else float(score)
+
+
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Fit (optionally resuming) and test; returns the module's last validation/test results."""
+    """Fit (optionally resuming) and test, then write the run's ``metrics.json``
+    (:mod:`fsnet.reporting.run_metrics`). Returns the module's last validation/test results and, under
+    ``"monitored"``, the best monitored validation value."""
+    import time
+
     import lightning as L
     from hydra.utils import instantiate
 
     from fsnet.callbacks.checkpoint_description import CheckpointDescription
     from fsnet.inference.checkpoint import describe_training_run
+    from fsnet.reporting.run_metrics import run_document, write_run_metrics
+
+    started = time.perf_counter()
 
     test_ckpt = cfg.get("test_ckpt", "best")
     if test_ckpt not in TEST_CHECKPOINTS:  # before the training, not after it
@@ -110,6 +156,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     L.seed_everything(cfg.seed, workers=True)
     ensure_data(cfg)
     datamodule = instantiate(datamodule_config(cfg), _convert_="all")
+    set_classes_from_data(cfg, datamodule)
     model = instantiate(cfg.model, _convert_="all")
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     description = describe_training_run(OmegaConf.to_container(cfg.model, resolve=True), model, datamodule)
@@ -118,11 +165,25 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     if cfg.train:
-        trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg))
     if cfg.test:
-        trainer.test(model, datamodule=datamodule, ckpt_path=checkpoint_to_test(cfg, trainer), verbose=False)
+        tested = checkpoint_to_test(cfg, trainer)
+        trainer.test(model, datamodule=datamodule, ckpt_path=tested, verbose=False)
         print("\n" + model.format_results("test"))
-    return model.last_results
+        if trainer.is_global_zero:
+            resolved = {key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+                        for key, value in cfg.items() if key != "hydra"}  # hydra: only resolvable in the app
+            document = run_document(resolved, model, trainer, tested,
+                                    time.perf_counter() - started, overrides=task_overrides())
+            print(f"wrote {write_run_metrics(cfg.paths.output_dir, document)}")
+    return {**model.last_results, "monitored": monitored_value(trainer)}
+
+
+def task_overrides() -> list[str]:
+    """The command line's overrides inside a Hydra app (empty outside one: tests, notebooks)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
 def check_checkpoint_argument(cfg: DictConfig) -> None:
@@ -145,18 +206,19 @@ def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
     monitored metric (``test_ckpt=best``; the final weights when there is none) or the final weights
     (``test_ckpt=last``). None means the weights in memory, the final ones."""
     if not cfg.train:
-        return cfg.get("ckpt_path")
+        return resume_checkpoint(cfg)
     if cfg.get("test_ckpt", "best") == "last":
         return None
     return getattr(trainer.checkpoint_callback, "best_model_path", "") or None
 
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float | None:
+    """Returns the best monitored validation value, which Hydra sweepers (e.g. Optuna) optimise."""
     from fsnet.callbacks.signal_stop import StoppedBySignal
 
     try:
-        train(cfg)
+        return train(cfg)["monitored"]
     except StoppedBySignal as stop:  # SIGTERM / SIGINT: a checkpoint is written, the test skipped
         print(f"fsnet-train: {stop}", file=sys.stderr)
         sys.exit(stop.exit_status)

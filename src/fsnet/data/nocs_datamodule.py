@@ -30,7 +30,8 @@ from fsnet.data.components.nocs_objects import (
     NocsObjectDataset,
     seed_worker,
 )
-from fsnet.data.components.points import PointConfig
+from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.points import NOCS_CLASSES, PointConfig
 from fsnet.data.components.splits import (
     STAGE_SETS,
     check_train_fraction,
@@ -136,6 +137,14 @@ class NocsDataModule(L.LightningDataModule):
         self.val_set: NocsObjectDataset | None = None
         self.test_set: NocsObjectDataset | None = None
         self._layout: NocsLayout | None = None
+
+    evaluation = "nocs_map"
+    """The metric of validation and test (:class:`fsnet.models.fsnet_module.FSNetModule`)."""
+
+    @property
+    def classes(self) -> ObjectClasses:
+        """The classes the network's one-hot runs over: the NOCS categories."""
+        return NOCS_CLASSES
 
     # --------------------------------------------------------------------------------------- frames
     @property

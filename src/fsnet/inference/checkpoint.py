@@ -8,11 +8,13 @@ Every checkpoint ``fsnet-train`` writes holds, next to Lightning's entries, unde
      "model": <the resolved model config, a plain dict with Hydra _target_ keys>,
      "data": <what inference needs of the data settings>}
 
-``data`` of a pose checkpoint: ``test_points`` (the test :class:`fsnet.data.components.points.PointConfig`
-fields), ``intrinsics`` (``{fx, fy, cx, cy}`` when the run set them, else None) and ``seed`` (the evaluation
-sampling seed); of a detector checkpoint: ``image_size`` ([H, W] network input). The detector's
-post-processing thresholds are model settings (``conf_threshold``, ... in ``model``). Plain values only, so
-the file still loads with ``torch.load(weights_only=True)``.
+``data`` of either kind: ``classes``, the data's classes
+(:meth:`fsnet.data.components.object_classes.ObjectClasses.to_plain`: names, ids, mean sizes, symmetries; None:
+the NOCS categories). ``data`` of a pose checkpoint: ``test_points`` (the test
+:class:`fsnet.data.components.points.PointConfig` fields), ``intrinsics`` (``{fx, fy, cx, cy}`` when the run
+set them, else None) and ``seed`` (the evaluation sampling seed); of a detector checkpoint: ``image_size``
+([H, W] network input). The detector's post-processing thresholds are model settings (``conf_threshold``, ...
+in ``model``). Plain values only, so the file still loads with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
+from fsnet.data.components.object_classes import ObjectClasses
 
 DESCRIPTION_KEY = "fsnet"
 """Top-level checkpoint key of the description."""
@@ -96,11 +100,15 @@ def describe_training_run(model_cfg: Mapping[str, Any], model: Any, datamodule: 
         datamodule: the run's DataModule (the pose test point settings, or the detector's input size).
     """
     kind = module_kind(type(model))
+    classes = getattr(datamodule, "classes", None)
+    classes = None if classes is None else classes.to_plain()
     if kind == "detector":
-        return describe("detector", model_cfg, {"image_size": [int(v) for v in datamodule.image_size]})
+        return describe("detector", model_cfg, {"image_size": [int(v) for v in datamodule.image_size],
+                                                "classes": classes})
     if kind == "pose":
         points = getattr(datamodule, "test_cfg", None)
         return describe("pose", model_cfg, {
+            "classes": classes,
             "test_points": None if points is None else dataclasses.asdict(points),
             "intrinsics": getattr(datamodule, "intrinsics", None),
             "seed": int(getattr(datamodule, "seed", 0)),
@@ -222,6 +230,12 @@ def build_module(checkpoint: CheckpointContents) -> Any:
     except Exception as err:  # noqa: BLE001 - the description is the file's, so is the error
         raise CheckpointError(f"{checkpoint.path}: its model description does not build "
                               f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+    classes = checkpoint.data.get("classes")
+    if classes is not None:
+        try:
+            module.classes = ObjectClasses.from_plain(classes)
+        except ValueError as err:
+            raise CheckpointError(f"{checkpoint.path}: bad class description ({err})") from None
     try:
         module.load_state_dict(checkpoint.state_dict)
     except RuntimeError as err:

@@ -18,7 +18,7 @@ class ObjectPose:
     """One object's estimate.
 
     Attributes:
-        class_id: 1..6 (NOCS order).
+        class_id: the class id (NOCS 1..6, BOP obj_id).
         category: the category name.
         score: the detector's confidence (1 for given boxes without a score).
         box: (x1, y1, x2, y2) pixels of the 2D box the points came from (x2, y2 exclusive: the right / bottom

@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from fsnet.constants import CATEGORIES, DEPTH_UNIT_M, category_id, category_name
+from fsnet.constants import DEPTH_UNIT_M
 from fsnet.data.components.letterbox import letterbox_input
 from fsnet.data.components.nocs_objects import ObjectQuery, collate_samples, evaluation_generator, object_item
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import PointConfig
 from fsnet.formats.detections import detections_from_prediction
 from fsnet.geometry.camera import Camera
@@ -81,19 +82,23 @@ def camera_matrix(camera: Camera | Any) -> torch.Tensor:
     return check_intrinsics(K.to(torch.float64), "camera")
 
 
-def queries_from_boxes(boxes: Sequence[Any], image_hw: tuple[int, int]) -> list[ObjectQuery]:
+def queries_from_boxes(boxes: Sequence[Any], image_hw: tuple[int, int],
+                       classes: ObjectClasses | None = None) -> list[ObjectQuery]:
     """Given 2D boxes as point-sample queries.
 
     Args:
         boxes: per object a tuple ``(class, (x1, y1, x2, y2), score[, (x, y)])`` or a mapping with keys
-            ``class``, ``box``, ``score`` (default 1) and ``centre`` (optional): ``class`` a class id 1..6 or a
-            category name; the box in pixels (x2, y2 exclusive edges, clipped to the image, rounded outwards);
-            the centre the pixel (x, y) whose depth centres the 3D cut (default: the next configured source).
+            ``class``, ``box``, ``score`` (default 1) and ``centre`` (optional): ``class`` a class id (NOCS
+            1..6, BOP obj_id) or a class name of ``classes``; the box in pixels (x2, y2 exclusive edges, clipped
+            to the image, rounded outwards); the centre the pixel (x, y) whose depth centres the 3D cut (default:
+            the next configured source).
         image_hw: (H, W).
+        classes: the model's classes (default: the NOCS categories).
 
     Raises:
-        ValueError: a malformed box (the message names its index).
+        ValueError: a malformed box or an unknown class (the message names its index).
     """
+    classes = ObjectClasses.nocs() if classes is None else classes
     queries = []
     for i, entry in enumerate(boxes):
         try:
@@ -106,10 +111,14 @@ def queries_from_boxes(boxes: Sequence[Any], image_hw: tuple[int, int]) -> list[
                 cls, box = entry[:2]
                 score = entry[2] if len(entry) > 2 else 1.0
                 centre = entry[3] if len(entry) > 3 else None
-            class_id = category_id(cls) if isinstance(cls, str) else int(cls)
-            category_name(class_id)  # checks the range
-            dets = detections_from_prediction("frame", [box], [score], [class_id - 1],
-                                              None if centre is None else [centre], image_hw)
+            if isinstance(cls, str):
+                if cls not in classes.names:
+                    raise ValueError(f"unknown class name {cls!r}, expected one of {list(classes.names)}")
+                index = classes.names.index(cls)
+            else:
+                index = classes.index_of(cls)
+            dets = detections_from_prediction("frame", [box], [score], [index], None if centre is None else [centre],
+                                              image_hw, classes.ids)
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"boxes[{i}]: expected (class, (x1, y1, x2, y2), score[, (x, y)]), got {entry!r} "
                              f"({err})") from None
@@ -156,6 +165,14 @@ class PoseEstimator:
                 detector.net = detector.net.fused_for_inference()
             detector.to(self.device)
         self.camera = Camera.from_mapping(intrinsics) if intrinsics else None
+        if detector is not None and tuple(detector.classes.ids) != tuple(self.classes.ids):
+            raise ValueError(f"the detector's classes {list(detector.classes.names)} are not the pose model's "
+                             f"{list(self.classes.names)}")
+
+    @property
+    def classes(self) -> ObjectClasses:
+        """The pose model's classes (recorded in its checkpoint)."""
+        return self.pose_model.classes
 
     @classmethod
     def from_checkpoints(cls, pose: str | Path, detector: str | Path | None = None,
@@ -230,7 +247,7 @@ class PoseEstimator:
         K = camera_matrix(camera)
         timings = {}
         start = time.perf_counter()
-        queries = self.detect(color) if boxes is None else queries_from_boxes(boxes, depth.shape)
+        queries = self.detect(color) if boxes is None else queries_from_boxes(boxes, depth.shape, self.classes)
         self._sync()
         timings["detect"] = 1000 * (time.perf_counter() - start) if boxes is None else 0.0
         poses = self.estimate_objects(depth, K, queries, frame_index=frame_index,
@@ -260,7 +277,8 @@ class PoseEstimator:
         start = time.perf_counter()
         with torch.inference_mode():
             items = [object_item(depth, mask, K, q, self.points, frame_index, frame_name, jitter=False,
-                                 generator=evaluation_generator(self.seed, frame_index, slot), depth_scale=depth_scale)
+                                 generator=evaluation_generator(self.seed, frame_index, slot), depth_scale=depth_scale,
+                                 classes=self.classes)
                      for slot, q in enumerate(queries)]
             kept = [item for item in items if item is not None]
             batch = collate_samples(kept, self.points.n_points)
@@ -277,8 +295,8 @@ class PoseEstimator:
                 pose = {k: v.to("cpu", torch.float64).numpy() for k, v in pose.items()}
                 for i, item in enumerate(kept):
                     y1, x1, y2, x2 = (float(v) for v in item["box"])
-                    class_id = int(item["category"]) + 1
-                    objects.append(ObjectPose(class_id, CATEGORIES[class_id - 1], float(item["score"]),
+                    index = int(item["category"])
+                    objects.append(ObjectPose(self.classes.ids[index], self.classes.names[index], float(item["score"]),
                                               (x1, y1, x2, y2), pose["R"][i], pose["T"][i], pose["size"][i]))
                 timings["post"] = 1000 * (time.perf_counter() - t1)
         for stage in STAGES[1:]:

@@ -26,8 +26,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from fsnet.constants import DEPTH_UNIT_M, NOCS_REAL_INTRINSICS
+from fsnet.constants import DEPTH_UNIT_M
 from fsnet.data.components.augment import AugmentConfig, augment_batch
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
 from fsnet.formats.detections import Detection
 from fsnet.formats.nocs import NocsFrame, NocsLayout
@@ -100,7 +101,7 @@ def object_item(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, que
                 cfg: PointConfig, frame_index: int, frame_name: str = "",
                 frame_gt: Mapping[str, np.ndarray] | None = None, jitter: bool = False,
                 generator: torch.Generator | None = None,
-                depth_scale: float = DEPTH_UNIT_M) -> dict[str, Any] | None:
+                depth_scale: float = DEPTH_UNIT_M, classes: ObjectClasses | None = None) -> dict[str, Any] | None:
     """One dataset item: :func:`fsnet.data.components.points.make_object_sample` of the query, plus the
     bookkeeping entries of :data:`SAMPLE_SPEC` and :data:`LIST_KEYS`; None when the sample is dropped.
 
@@ -116,10 +117,11 @@ def object_item(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, que
         jitter: training box jitter.
         generator: the sample's random source (:func:`evaluation_generator` outside training).
         depth_scale: metres per depth unit.
+        classes: the classes ``query.class_id`` belongs to (default: the NOCS categories).
     """
     target = query.target
     sample, _ = make_object_sample(depth, mask, K, query.box, query.class_id, cfg, target, query.centre,
-                                   jitter=jitter, generator=generator, depth_scale=depth_scale)
+                                   jitter=jitter, generator=generator, depth_scale=depth_scale, classes=classes)
     if sample is None:
         return None
     sample["frame_index"] = torch.tensor(frame_index, dtype=torch.int64)
@@ -132,17 +134,15 @@ def object_item(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, que
 
 def resolve_intrinsics(layout: NocsLayout,
                        intrinsics: Mapping[str, float] | torch.Tensor | None) -> torch.Tensor:
-    """(3, 3) float64 intrinsics: the given ones, else ``intrinsics`` of the dataset card, else NOCS-REAL.
+    """(3, 3) float64 intrinsics: the given ones, else the dataset's (:meth:`NocsLayout.intrinsics`: its card's,
+    else NOCS-REAL's).
 
     Args:
-        layout: the dataset (its ``dataset_card.json`` may hold ``"intrinsics": {fx, fy, cx, cy}``).
+        layout: the dataset.
         intrinsics: a mapping with fx, fy, cx, cy, a (3, 3) matrix, or None.
     """
     if intrinsics is None:
-        card = layout.dataset_card() or {}
-        params = card.get("intrinsics") if isinstance(card, Mapping) else None
-        return intrinsics_from_dict(params if isinstance(params, Mapping) else NOCS_REAL_INTRINSICS,
-                                    dtype=torch.float64)
+        return intrinsics_from_dict(layout.intrinsics(), dtype=torch.float64)
     if isinstance(intrinsics, Mapping):
         return intrinsics_from_dict(intrinsics, dtype=torch.float64)
     K = torch.as_tensor(np.asarray(intrinsics, dtype=np.float64))
@@ -150,6 +150,45 @@ def resolve_intrinsics(layout: NocsLayout,
         raise ValueError(f"intrinsics: expected a mapping with fx, fy, cx, cy or a (3, 3) matrix, "
                          f"got shape {tuple(K.shape)}")
     return K
+
+
+def match_detections(detections: Sequence[Detection], frame_names: Sequence[str], gt_boxes: Sequence[np.ndarray],
+                     gt_class_ids: Sequence[np.ndarray], match_iou: float,
+                     split: str = "test") -> tuple[np.ndarray, np.ndarray]:
+    """Which ground-truth instance each detection takes the targets of: the one of its class with the best 2D
+    IoU, if that is at least ``match_iou``.
+
+    Args:
+        detections: the detections (their ``frame`` must be one of ``frame_names``).
+        frame_names: the frames' names.
+        gt_boxes: per frame (G, 4) ``[y1, x1, y2, x2]`` ground-truth boxes.
+        gt_class_ids: per frame (G,) class ids.
+        match_iou: the IoU needed.
+        split: named in the error for unknown frames.
+
+    Returns:
+        item_frame: (D,) int64 frame index of each detection; item_row: (D,) int64 ground-truth row, -1 when
+        unmatched.
+    """
+    index = {name: i for i, name in enumerate(frame_names)}
+    unknown = sorted({d.frame for d in detections} - index.keys())
+    if unknown:
+        raise ValueError(f"detections for {len(unknown)} frame(s) not in the {split} frames, e.g. "
+                         f"{unknown[:3]}")
+    item_frame = np.array([index[d.frame] for d in detections], dtype=np.int64)
+    item_row = np.full(len(detections), -1, dtype=np.int64)
+    for f in np.unique(item_frame):
+        det_idx = np.flatnonzero(item_frame == f)
+        if not len(gt_class_ids[f]):
+            continue
+        boxes = np.array([detections[i].box for i in det_idx])
+        iou = box_iou_2d(boxes, gt_boxes[f])
+        classes = np.array([detections[i].class_id for i in det_idx])
+        iou[classes[:, None] != np.asarray(gt_class_ids[f])[None, :]] = -1.0
+        best = iou.argmax(axis=1)
+        ok = iou[np.arange(len(det_idx)), best] >= match_iou
+        item_row[det_idx[ok]] = best[ok]
+    return item_frame, item_row
 
 
 class NocsObjectDataset(Dataset):
@@ -220,26 +259,8 @@ class NocsObjectDataset(Dataset):
         }
 
     def _match(self, detections: Sequence[Detection], match_iou: float) -> tuple[np.ndarray, np.ndarray]:
-        index = {frame.name: i for i, frame in enumerate(self.frames)}
-        unknown = sorted({d.frame for d in detections} - index.keys())
-        if unknown:
-            raise ValueError(f"detections for {len(unknown)} frame(s) not in the {self.split} frames, e.g. "
-                             f"{unknown[:3]}")
-        item_frame = np.array([index[d.frame] for d in detections], dtype=np.int64)
-        item_row = np.full(len(detections), -1, dtype=np.int64)
-        for f in np.unique(item_frame):
-            gt = self._gt[f]
-            det_idx = np.flatnonzero(item_frame == f)
-            if not len(gt["class_ids"]):
-                continue
-            boxes = np.array([detections[i].box for i in det_idx])
-            iou = box_iou_2d(boxes, gt["bboxes"])
-            classes = np.array([detections[i].class_id for i in det_idx])
-            iou[classes[:, None] != gt["class_ids"][None, :]] = -1.0
-            best = iou.argmax(axis=1)
-            ok = iou[np.arange(len(det_idx)), best] >= match_iou
-            item_row[det_idx[ok]] = best[ok]
-        return item_frame, item_row
+        return match_detections(detections, [f.name for f in self.frames], [g["bboxes"] for g in self._gt],
+                                [g["class_ids"] for g in self._gt], match_iou, self.split)
 
     @property
     def item_frames(self) -> np.ndarray:
@@ -446,5 +467,6 @@ def seed_worker(worker_id: int) -> None:
 
 __all__ = [
     "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset", "ObjectQuery",
-    "collate_samples", "empty_batch", "evaluation_generator", "object_item", "resolve_intrinsics", "seed_worker",
+    "collate_samples", "empty_batch", "evaluation_generator", "match_detections", "object_item",
+    "resolve_intrinsics", "seed_worker",
 ]

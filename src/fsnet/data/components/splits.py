@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -73,7 +73,8 @@ def evenly_spaced(n: int, k: int | None) -> np.ndarray:
 
 
 def scene_of(frame: NocsFrame) -> str:
-    """The scene a frame belongs to: its name without the frame number (``train/scene_1``)."""
+    """The scene a frame belongs to: its name without the frame number (``train/scene_1``; a BOP image's
+    ``train/000001``)."""
     return frame.name.rsplit("/", 1)[0]
 
 
@@ -97,34 +98,44 @@ def held_out_scenes(frames: Sequence[NocsFrame], min_frames: int) -> np.ndarray:
                      "(lower data.val_frames)")
 
 
+ALL_SETS: tuple[str, ...] = ("train", "val", "test")
+
 STAGE_SETS: dict[str | None, tuple[str, ...]] = {
-    None: ("train", "val", "test"), "fit": ("train", "val"), "validate": ("val",), "test": ("test",),
+    None: ALL_SETS, "fit": ("train", "val"), "validate": ("val",), "test": ("test",),
     "predict": ("test",),
 }
 """The frame sets each Lightning stage needs (``setup(stage)``); a stage reads only the splits of its sets."""
 
 
 def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None, train_fraction: float,
-                      subset_seed: int, sets: Sequence[str] = ("train", "val", "test")
-                      ) -> dict[str, list[NocsFrame]]:
-    """The train, val and test frames of a dataset, by the rules of this module's docstring.
+                      subset_seed: int, sets: Sequence[str] = ALL_SETS) -> dict[str, list[NocsFrame]]:
+    """The train, val and test frames of a NOCS dataset, by the rules of this module's docstring
+    (:func:`split_lists`)."""
+    return split_lists(layout.split_frames, val_split, val_frames, train_fraction, subset_seed, sets)
+
+
+def split_lists(read_split: Callable[[str], Sequence], val_split: str, val_frames: int | None,
+                train_fraction: float, subset_seed: int, sets: Sequence[str] = ALL_SETS) -> dict[str, list]:
+    """The train, val and test sets of a dataset whose ``read_split("train" | "test")`` lists the frames of a
+    split (anything with a ``name`` whose last part is the frame and the rest its scene: NOCS frames, BOP
+    images).
 
     Only the sets named in ``sets`` are returned and only the splits they need are read, so a folder that
-    holds nothing but ``Real/test`` serves the test set.
+    holds nothing but its test split serves the test set.
     """
     check_val_settings(val_split, val_frames)
-    lists: dict[str, list[NocsFrame]] = {}
+    lists: dict[str, list] = {}
 
-    def split(name: str) -> list[NocsFrame]:
+    def split(name: str) -> list:
         if name not in lists:
-            lists[name] = layout.split_frames(name)
+            lists[name] = list(read_split(name))
         return lists[name]
 
-    out: dict[str, list[NocsFrame]] = {}
+    out: dict[str, list] = {}
     if "val" in sets and val_split == "test":
         warnings.warn("val_split=test: validation frames come from the TEST split, so the validation score (and "
                       "test_ckpt=best) sees the test data; use it to watch training, not to choose anything",
-                      stacklevel=2)
+                      stacklevel=3)
         test = split("test")
         out["val"] = [test[i] for i in evenly_spaced(len(test), val_frames)]
     if val_split == "train" and ("val" in sets or "train" in sets):
@@ -140,4 +151,4 @@ def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None
         out["train"] = train_frame_subset(split("train"), train_fraction, subset_seed)
     if "test" in sets:
         out["test"] = split("test")
-    return {name: out[name] for name in ("train", "val", "test") if name in out}
+    return {name: out[name] for name in ALL_SETS if name in out}
