@@ -1,6 +1,8 @@
-"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, and a
-tiny NOCS-layout dataset (``nocs_tiny``) and a tiny BOP-layout dataset (``bop_tiny``), each built once per module
-with private copies."""
+"""Fixtures shared by the test folders: small point clouds, the native kernels, the tiny FS-Net preset, a tiny
+NOCS-layout dataset (``nocs_tiny``) built once per module with private copies, and a tiny synthetic dataset
+(``tiny_root``) generated once per session, the checkpoints of seconds-long FS-Net and detector runs on it
+(``pose_ckpt``, ``detector_ckpt``; :mod:`tiny_runs`), and a tiny BOP-layout dataset (``bop_tiny``) built once per
+module with private copies."""
 
 from __future__ import annotations
 
@@ -9,12 +11,14 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
+import tiny_runs
 from bop_tiny import build_tiny_bop
 from fsnet.ops import native_kernel_error
-from fsnet.utils.config import compose_config
+from fsnet.utils.config import compose_app_config, compose_config
 from nocs_tiny import build_tiny_nocs
 
 
@@ -67,6 +71,38 @@ def tiny_copy(tiny_nocs, tmp_path) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    """A tiny synthetic dataset (8 train / 4 test frames at 160x120, one instance per category), once per session."""
+    from fsnet.synth.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("synthetic") / "data"
+    generate_dataset(compose_app_config("synth", [
+        f"root={root}", "train_frames=8", "test_frames=4", "frames_per_scene=4", "camera.width=160",
+        "camera.height=120", "workers=1", "progress=false", "models.train_per_category=1",
+        "models.test_per_category=1"]))
+    GlobalHydra.instance().clear()
+    return root
+
+
+@pytest.fixture(scope="session")
+def pose_ckpt(tiny_root, tmp_path_factory) -> Path:
+    """last.ckpt of the tiny FS-Net run (self-describing)."""
+    from fsnet.cli.train import train
+
+    out = tmp_path_factory.mktemp("pose_run")
+    train(tiny_runs.pose_config(tiny_root, out, "test=false"))
+    return out / "run" / "checkpoints" / "last.ckpt"
+
+
+@pytest.fixture(scope="session")
+def detector_ckpt(tiny_root, tmp_path_factory) -> Path:
+    """last.ckpt of the tiny detector run (self-describing)."""
+    from fsnet.cli.train import train
+
+    out = tmp_path_factory.mktemp("detector_run")
+    train(tiny_runs.detector_config(tiny_root, out))
+    return out / "run" / "checkpoints" / "last.ckpt"
 @pytest.fixture(scope="module")
 def tiny_bop(tmp_path_factory) -> tuple[Path, dict]:
     """(root, what was written) of a tiny BOP dataset (``tests/bop_tiny.py``) built once per test module; do

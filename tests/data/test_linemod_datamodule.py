@@ -111,3 +111,14 @@ def test_frame_datamodule_gives_the_visible_boxes_of_the_classes(tiny_bop):
     y1, x1, y2, x2 = image.gts[0].box
     assert item["gt_boxes"][0].tolist() == [x1, y1, x2, y2]
     assert next(iter(dm.train_dataloader()))["images"].shape[1:] == (3, 64, 96)
+
+
+def test_a_bop_folder_with_only_the_test_split_serves_the_test_stage(tiny_bop_copy):
+    import shutil
+
+    shutil.rmtree(tiny_bop_copy / "train")
+    dm = module(tiny_bop_copy)
+    dm.setup("test")
+    assert len(dm.test_set) > 0 and dm.test_set[0] is not None
+    with pytest.raises((FileNotFoundError, ValueError), match="train"):
+        module(tiny_bop_copy).setup("fit")

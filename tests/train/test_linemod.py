@@ -64,6 +64,26 @@ def test_detector_on_bop_frames_and_pose_on_its_boxes(tiny_bop, tmp_path):
                            "data.test_boxes=detections", f"data.detections={results['test']['detections_file']}"))
     assert tested["test"]["num_targets"] == {"obj_000001": 2, "obj_000010": 2}  # unmatched targets count as misses
 
+    # Both checkpoints carry the data's classes: the estimator reports BOP object ids and names.
+    from fsnet.formats.bop.layout import BopLayout
+    from fsnet.inference import PoseEstimator
+
+    estimator = PoseEstimator.from_checkpoints(pose=tmp_path / "pose" / "run" / "checkpoints" / "last.ckpt",
+                                               detector=tmp_path / "det" / "run" / "checkpoints" / "last.ckpt")
+    assert estimator.classes.ids == (1, 10)
+    image = BopLayout(root).images("test")[0]
+    color, depth = image.load_color(), image.load_depth()
+    gt = next(g for g in image.gts if g.obj_id == 10)
+    y1, x1, y2, x2 = gt.box
+    box = (x1, y1, x2, y2)
+    frame = estimator.estimate(color, depth, image.K, boxes=[(10, box, 0.9)],
+                               depth_scale=image.depth_scale / 1000)
+    assert [(o.class_id, o.category) for o in frame.objects] == [(10, "obj_000010")]
+    assert all((o.class_id, o.category) in {(1, "obj_000001"), (10, "obj_000010")}
+               for o in estimator.estimate(color, depth, image.K, depth_scale=image.depth_scale / 1000).objects)
+    with pytest.raises(ValueError, match=r"expected one of \[1, 10\]"):
+        estimator.estimate(color, depth, image.K, boxes=[(3, box, 0.9)])
+
 
 @pytest.mark.parametrize("data", ["linemod", "linemod_synthetic", "linemod_frames"])
 def test_the_linemod_data_configs_compose(data):

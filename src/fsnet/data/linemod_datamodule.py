@@ -22,6 +22,7 @@ from fsnet.data.components.bop_objects import BopObjectDataset
 from fsnet.data.components.bop_splits import BopSplits
 from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
 from fsnet.data.components.points import PointConfig
+from fsnet.data.components.splits import STAGE_SETS
 from fsnet.data.nocs_datamodule import NocsDataModule
 from fsnet.formats.bop import BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
@@ -83,9 +84,10 @@ class LinemodDataModule(NocsDataModule):
         """Per class the evaluation model's vertices, diameter and symmetry (:meth:`BopSplits.evaluation_models`)."""
         return self.splits.evaluation_models()
 
-    def split_frames(self) -> dict[str, list[BopImage]]:
-        """The images of the train, val and test sets."""
-        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed)
+    def split_frames(self, stage: str | None = None) -> dict[str, list[BopImage]]:
+        """The images of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test)."""
+        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
+                                        STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def _dataset(self, split: str, frames: list[BopImage], cfg: PointConfig, train: bool,
                  detections: bool = False) -> BopObjectDataset:

@@ -18,6 +18,7 @@ from fsnet.data.components.bop_frames import BopFrameDataset
 from fsnet.data.components.bop_splits import BopSplits
 from fsnet.data.components.image_augment import ImageAugmentConfig
 from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
+from fsnet.data.components.splits import STAGE_SETS
 from fsnet.data.nocs_frame_datamodule import DEFAULT_AUGMENT, NocsFrameDataModule
 from fsnet.formats.bop import BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
@@ -58,12 +59,14 @@ class LinemodFrameDataModule(NocsFrameDataModule):
         """The objects, in label order."""
         return self.splits.classes
 
-    def split_frames(self) -> dict[str, list[BopImage]]:
-        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed)
+    def split_frames(self, stage: str | None = None) -> dict[str, list[BopImage]]:
+        """The images of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test)."""
+        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
+                                        STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
-        frames = self.split_frames()
+        frames = self.split_frames(stage)
 
         def dataset(name: str, augment: ImageAugmentConfig | None) -> BopFrameDataset:
             images = frames[name]

@@ -32,7 +32,12 @@ from fsnet.data.components.nocs_objects import (
 )
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import NOCS_CLASSES, PointConfig
-from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
+from fsnet.data.components.splits import (
+    STAGE_SETS,
+    check_train_fraction,
+    check_val_settings,
+    split_frame_lists,
+)
 from fsnet.formats.detections import load_detections
 from fsnet.formats.nocs import NocsFrame, NocsLayout
 from fsnet.utils.config import to_plain
@@ -149,10 +154,10 @@ class NocsDataModule(L.LightningDataModule):
             self._layout = NocsLayout(self.root)
         return self._layout
 
-    def split_frames(self) -> dict[str, list[NocsFrame]]:
-        """The frames of the train, val and test sets (no labels read)."""
+    def split_frames(self, stage: str | None = None) -> dict[str, list[NocsFrame]]:
+        """The frames of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test); no labels read."""
         return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
-                                 self.subset_seed)
+                                 self.subset_seed, STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def _dataset(self, split: str, frames: list[NocsFrame], cfg: PointConfig, train: bool,
                  detections: bool = False) -> NocsObjectDataset:
@@ -163,7 +168,7 @@ class NocsDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
-        frames = self.split_frames()
+        frames = self.split_frames(stage)
         if stage in (None, "fit") and self.train_set is None:
             self.train_set = self._dataset("train", frames["train"], self.train_cfg, train=True)
         if stage in (None, "fit", "validate") and self.val_set is None:

@@ -23,7 +23,12 @@ from fsnet.data.components.nocs_frames import NocsFrameDataset, check_image_size
 from fsnet.data.components.nocs_objects import seed_worker
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import NOCS_CLASSES
-from fsnet.data.components.splits import check_train_fraction, check_val_settings, split_frame_lists
+from fsnet.data.components.splits import (
+    STAGE_SETS,
+    check_train_fraction,
+    check_val_settings,
+    split_frame_lists,
+)
 from fsnet.formats.nocs import SUBSET_DIR, NocsFrame, NocsLayout
 from fsnet.utils.config import to_plain
 
@@ -127,14 +132,14 @@ class NocsFrameDataModule(L.LightningDataModule):
             self._layout = NocsLayout(self.root)
         return self._layout
 
-    def split_frames(self) -> dict[str, list[NocsFrame]]:
-        """The frames of the train, val and test sets (no labels read)."""
+    def split_frames(self, stage: str | None = None) -> dict[str, list[NocsFrame]]:
+        """The frames of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test); no labels read."""
         return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
-                                 self.subset_seed)
+                                 self.subset_seed, STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
-        frames = self.split_frames()
+        frames = self.split_frames(stage)
 
         def dataset(split: str, name: str, augment: ImageAugmentConfig | None) -> NocsFrameDataset:
             return NocsFrameDataset(self.layout, split, frames[name], self.image_size, augment, self.seed)

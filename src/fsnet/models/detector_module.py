@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -71,15 +72,18 @@ class DetectorModule(L.LightningModule):
         self._detections: list[Detection] = []
         self.vis_batch: dict[str, Any] | None = None
         self.last_results: dict[str, dict[str, Any]] = {}
+        self.classes: ObjectClasses = NOCS_CLASSES
+        """The data's classes: the DataModule's (``setup``) or the checkpoint's (:mod:`fsnet.inference`)."""
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         return self.net(images)
 
     # ---------------------------------------------------------------------------------------- setup
     def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        self.classes = getattr(datamodule, "classes", None) or self.classes
         if stage != "fit":
             return
-        datamodule = getattr(self.trainer, "datamodule", None)
         if self.hparams.darknet_weights:
             report = load_darknet_weights(self.net, self.hparams.darknet_weights)
             print(f"DetectorModule: {self.hparams.darknet_weights}: loaded {report.loaded} layers, kept the "
@@ -112,16 +116,25 @@ class DetectorModule(L.LightningModule):
         return self._loss(self(batch["images"]), batch, "train")
 
     # ----------------------------------------------------------------------------------- evaluation
-    def predict_frames(self, batch: Mapping[str, Any], outputs: list[torch.Tensor] | None = None
-                       ) -> list[dict[str, torch.Tensor]]:
+    def predict_frames(self, batch: Mapping[str, Any], outputs: list[torch.Tensor] | None = None,
+                       min_score: float | None = None) -> list[dict[str, torch.Tensor]]:
         """Detections of a batch in the ORIGINAL images' pixels: ``boxes`` (N, 4) xyxy, ``scores``,
-        ``labels`` (N,) class indices, ``centres`` (N, 2) (x, y) of maximal objectness."""
+        ``labels`` (N,) class indices, ``centres`` (N, 2) (x, y) of maximal objectness.
+
+        Args:
+            min_score: score threshold before NMS; None: ``conf_threshold`` (what the mAP sees). The hand-over
+                passes ``detections_min_score``: a box below it only ever suppresses boxes below it, so the
+                detections above it are the same, found without NMS over thousands of low-score candidates.
+        """
         if not self.net.has_anchors:
             raise ValueError("the detector has no anchors (train it, or load a trained checkpoint)")
         if outputs is None:
             outputs = self(batch["images"])
         hp = self.hparams
-        dets = postprocess(outputs, self.net.anchors, self.net.strides, hp.conf_threshold, hp.iou_threshold,
+        threshold = hp.conf_threshold
+        if min_score is not None:  # postprocess keeps scores > threshold: just below min_score keeps scores >= it
+            threshold = max(threshold, float(np.nextafter(np.float32(min_score), np.float32(-np.inf))))
+        dets = postprocess(outputs, self.net.anchors, self.net.strides, threshold, hp.iou_threshold,
                            hp.max_detections, hp.pre_nms_topk)
         out = []
         for i, d in enumerate(dets):
@@ -139,7 +152,7 @@ class DetectorModule(L.LightningModule):
                    for b, c in zip(batch["gt_boxes"], batch["gt_labels"], strict=True)]
         self.metrics[stage].update([{k: p[k] for k in ("boxes", "scores", "labels")} for p in preds], targets)
         if stage == "test":
-            self._detections.extend(self._handover(batch, preds))
+            self._detections.extend(self.handover(batch, preds))
         if stage == "val" and batch_idx == 0:
             k = self.hparams.vis_images
             targets_in = batch["targets"].detach().cpu()
@@ -150,13 +163,7 @@ class DetectorModule(L.LightningModule):
                 "gt": [targets_in[targets_in[:, 0] == i, 1:] for i in range(min(k, len(preds)))],
             }
 
-    @property
-    def classes(self) -> ObjectClasses:
-        """The data's classes (the DataModule's ``classes``; the NOCS categories without one)."""
-        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
-        return getattr(datamodule, "classes", None) or NOCS_CLASSES
-
-    def _handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:
+    def handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:
         """The batch's detections with a score >= ``detections_min_score`` as :class:`Detection` records."""
         out = []
         class_ids = self.classes.ids
@@ -169,7 +176,8 @@ class DetectorModule(L.LightningModule):
     def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> list[dict[str, Any]]:
         """``trainer.predict``: the batch's detections (score >= ``detections_min_score``) as the JSON objects
         of a detections file (``Detection.to_json``; plain dicts, which Lightning's output handling accepts)."""
-        return [d.to_json() for d in self._handover(batch, self.predict_frames(batch))]
+        preds = self.predict_frames(batch, min_score=self.hparams.detections_min_score)
+        return [d.to_json() for d in self.handover(batch, preds)]
 
     def _eval_epoch_end(self, stage: str) -> dict[str, Any]:
         result = self.metrics[stage].compute()

@@ -15,7 +15,7 @@ from torch import nn
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.boxes import make_rt
 from fsnet.metrics.add_accuracy import MEAN, format_add_table
-from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_table, headline
+from fsnet.metrics.nocs_map import HEADLINE_KEYS, ROW_NAMES, NocsPoseMAP, format_tables, headline
 from fsnet.metrics.reconstruction import ReconstructionError
 from fsnet.models.add_evaluation import AddEvaluation
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
@@ -137,8 +137,7 @@ class FSNetModule(L.LightningModule):
         _, outputs = self._step(batch, stage)
         if outputs is None:
             return
-        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
-                            symmetric=self.circular(batch["category"]))
+        pose = self.poses(outputs, batch)
         self._keep_for_pictures(batch, batch_idx, stage, outputs, pose)
         has_target = batch["has_target"]
         self.reconstruction[stage].update(outputs["recon"][has_target], batch["recon_target"][has_target],
@@ -238,8 +237,7 @@ class FSNetModule(L.LightningModule):
                                                                 "test_boxes", "gt") == "gt" else "detector"
         if self.evaluation == "add":
             return f"{stage} split, {boxes} boxes, ADD(-S) (percent)\n{format_add_table(results)}"
-        return "\n\n".join(f"{stage} split, {boxes} boxes, IoU mode {mode} (AP in percent)\n{format_table(table)}"
-                           for mode, table in results.items())
+        return format_tables(results, stage, boxes)
 
     def _with_all_frames(self, frames: dict[int, dict[str, Any]], stage: str) -> dict[int, dict[str, Any]]:
         """Add the frames none of whose objects produced a sample: their ground truth still counts."""
@@ -277,6 +275,30 @@ class FSNetModule(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self._eval_epoch_end("test")
+
+    # ----------------------------------------------------------------------------------- prediction
+    def poses(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """``R (B, 3, 3)``, ``T (B, 3)`` metres and ``size (B, 3)`` metres from a batch's network outputs: the
+        one rule that testing, ``predict_step`` and :class:`fsnet.inference.PoseEstimator` share."""
+        return predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
+                            symmetric=self.circular(batch["category"]))
+
+    def predict_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Any]:
+        """``trainer.predict``: the poses of a batch's objects.
+
+        Returns:
+            ``frame`` list[str], ``frame_index (B,)``, ``class_id (B,)`` (NOCS 1..6, BOP obj_id), ``score (B,)``,
+            ``box (B, 4)`` ``[y1, x1, y2, x2]`` pixels, ``R (B, 3, 3)``, ``T (B, 3)`` m, ``size (B, 3)`` m,
+            ``RT (B, 4, 4)`` ``[R | T]``.
+        """
+        class_ids = torch.as_tensor(self.classes.ids, device=batch["category"].device)[batch["category"]]
+        out = {"frame": list(batch["frame"]), "frame_index": batch["frame_index"], "class_id": class_ids,
+               "score": batch["score"], "box": batch["box"]}
+        if len(batch["category"]) == 0:
+            return {**out, "R": batch["R"], "T": batch["T"], "size": batch["size"],
+                    "RT": make_rt(batch["R"], batch["T"])}
+        pose = self.poses(self(batch), batch)
+        return {**out, **pose, "RT": make_rt(pose["R"], pose["T"])}
 
     # ----------------------------------------------------------------------------------- optimiser
     def configure_optimizers(self) -> dict[str, Any]:

@@ -54,3 +54,22 @@ def test_a_bop_table_takes_sizes_and_symmetries_from_models_info():
     assert torch.allclose(turns[2], torch.diag(torch.tensor([-1.0, -1.0, 1.0])), atol=1e-6)  # 180 degrees about z
     with pytest.raises(ValueError, match=r"objects \[7\] not in models_info.json"):
         ObjectClasses.from_models_info(infos, [7])
+
+
+def test_the_plain_values_a_checkpoint_records_give_the_same_classes():
+    half_z = np.diag([-1.0, -1.0, 1.0, 1.0])
+    infos = {1: info((60.0, 40.0, 50.0)), 10: info((40.0, 40.0, 30.0), discrete=[half_z]),
+             11: info((30.0, 90.0, 30.0), continuous=[(np.array([0.0, 1.0, 0.0]), np.zeros(3))])}
+    for classes in (ObjectClasses.nocs(), ObjectClasses.from_models_info(infos, [10, 1, 11], continuous_steps=4)):
+        plain = classes.to_plain()
+        torch.save({"classes": plain}, "/dev/null")  # plain values: what weights_only loading accepts
+        back = ObjectClasses.from_plain(plain)
+        assert back.names == classes.names and back.ids == classes.ids
+        assert torch.equal(back.mean_sizes(), classes.mean_sizes())
+        assert back.circular_table() == classes.circular_table()
+        assert back.circular_table(handle_visible=False) == classes.circular_table(handle_visible=False)
+        assert [c.symmetric for c in back] == [c.symmetric for c in classes]
+        assert torch.allclose(torch.stack([back.symmetry_group(i) for i in range(len(back))]),
+                              torch.stack([classes.symmetry_group(i) for i in range(len(classes))]))
+    with pytest.raises(ValueError, match=r"classes\[0\]: expected the fields"):
+        ObjectClasses.from_plain([{"name": "a"}])

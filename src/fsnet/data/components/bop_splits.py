@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
-from fsnet.data.components.splits import split_lists
+from fsnet.data.components.splits import ALL_SETS, split_lists
 from fsnet.formats.bop import BOP_UNIT_M, BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
 
@@ -113,13 +113,17 @@ class BopSplits:
             self._test = {im.name: r for im, r in zip(images, rows, strict=True)}
         return self._test
 
-    def split_frames(self, val_split: str, val_frames: int | None, train_fraction: float,
-                     subset_seed: int) -> dict[str, list[BopImage]]:
-        """The images of the train, val and test sets (:func:`fsnet.data.components.splits.split_lists`)."""
-        chosen = self.test_instances()
-        test = [im for im in self.layout.images(self.test_split) if im.name in chosen]
-        return split_lists(self.layout.images(self.train_split), test, val_split, val_frames, train_fraction,
-                           subset_seed)
+    def split_frames(self, val_split: str, val_frames: int | None, train_fraction: float, subset_seed: int,
+                     sets: Sequence[str] = ALL_SETS) -> dict[str, list[BopImage]]:
+        """The images of the ``sets`` among train, val and test
+        (:func:`fsnet.data.components.splits.split_lists`)."""
+        def read_split(name: str) -> list[BopImage]:
+            if name == "train":
+                return self.layout.images(self.train_split)
+            chosen = self.test_instances()
+            return [im for im in self.layout.images(self.test_split) if im.name in chosen]
+
+        return split_lists(read_split, val_split, val_frames, train_fraction, subset_seed, sets)
 
     def instances(self, images: Sequence[BopImage]) -> list[list[int]]:
         """Per image the ground-truth indices to use: the targets for test images, else the visible enough

@@ -111,6 +111,34 @@ class ObjectClasses:
             for c in self.classes]), dtype=torch.float32)  # (C, G, 3, 3)
 
     # ---------------------------------------------------------------------------------------- building
+    def to_plain(self) -> list[dict]:
+        """The classes as plain values (lists, floats, bools): what a checkpoint records
+        (:mod:`fsnet.inference.checkpoint`); :meth:`from_plain` reads it back."""
+        return [{"name": c.name, "class_id": int(c.class_id), "mean_size": [float(v) for v in c.mean_size],
+                 "diameter": float(c.diameter), "circular": bool(c.circular),
+                 "circular_when_handle_hidden": bool(c.circular_when_handle_hidden),
+                 "rotations": [np.asarray(r, dtype=np.float64).tolist() for r in c.rotations],
+                 "symmetric": bool(c.symmetric)} for c in self.classes]
+
+    @classmethod
+    def from_plain(cls, entries: Sequence[Mapping]) -> ObjectClasses:
+        """The classes of :meth:`to_plain`'s output.
+
+        Raises:
+            ValueError: an entry lacks a field or holds a wrong value.
+        """
+        out = []
+        for i, e in enumerate(entries):
+            try:
+                out.append(ObjectClass(str(e["name"]), int(e["class_id"]),
+                                       tuple(float(v) for v in e["mean_size"]), float(e["diameter"]),
+                                       bool(e["circular"]), bool(e["circular_when_handle_hidden"]),
+                                       tuple(np.asarray(r, dtype=np.float64).reshape(3, 3) for r in e["rotations"]),
+                                       bool(e["symmetric"])))
+            except (KeyError, TypeError, ValueError) as err:
+                raise ValueError(f"classes[{i}]: expected the fields of ObjectClass, got {e!r} ({err})") from None
+        return cls(out)
+
     @classmethod
     def nocs(cls) -> ObjectClasses:
         """The six NOCS categories (:mod:`fsnet.constants`)."""

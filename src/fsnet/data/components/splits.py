@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -98,31 +98,57 @@ def held_out_scenes(frames: Sequence[NocsFrame], min_frames: int) -> np.ndarray:
                      "(lower data.val_frames)")
 
 
+ALL_SETS: tuple[str, ...] = ("train", "val", "test")
+
+STAGE_SETS: dict[str | None, tuple[str, ...]] = {
+    None: ALL_SETS, "fit": ("train", "val"), "validate": ("val",), "test": ("test",),
+    "predict": ("test",),
+}
+"""The frame sets each Lightning stage needs (``setup(stage)``); a stage reads only the splits of its sets."""
+
+
 def split_frame_lists(layout: NocsLayout, val_split: str, val_frames: int | None, train_fraction: float,
-                      subset_seed: int) -> dict[str, list[NocsFrame]]:
-    """The train, val and test frames of a dataset, by the rules of this module's docstring."""
-    check_val_settings(val_split, val_frames)
-    return split_lists(layout.split_frames("train"), layout.split_frames("test"), val_split, val_frames,
-                       train_fraction, subset_seed)
+                      subset_seed: int, sets: Sequence[str] = ALL_SETS) -> dict[str, list[NocsFrame]]:
+    """The train, val and test frames of a NOCS dataset, by the rules of this module's docstring
+    (:func:`split_lists`)."""
+    return split_lists(layout.split_frames, val_split, val_frames, train_fraction, subset_seed, sets)
 
 
-def split_lists(train: Sequence, test: Sequence, val_split: str, val_frames: int | None, train_fraction: float,
-                subset_seed: int) -> dict[str, list]:
-    """:func:`split_frame_lists` of given training and test frames (anything with a ``name`` whose last part
-    is the frame and the rest its scene: NOCS frames, BOP images)."""
+def split_lists(read_split: Callable[[str], Sequence], val_split: str, val_frames: int | None,
+                train_fraction: float, subset_seed: int, sets: Sequence[str] = ALL_SETS) -> dict[str, list]:
+    """The train, val and test sets of a dataset whose ``read_split("train" | "test")`` lists the frames of a
+    split (anything with a ``name`` whose last part is the frame and the rest its scene: NOCS frames, BOP
+    images).
+
+    Only the sets named in ``sets`` are returned and only the splits they need are read, so a folder that
+    holds nothing but its test split serves the test set.
+    """
     check_val_settings(val_split, val_frames)
-    train, test = list(train), list(test)
-    if val_split == "test":
+    lists: dict[str, list] = {}
+
+    def split(name: str) -> list:
+        if name not in lists:
+            lists[name] = list(read_split(name))
+        return lists[name]
+
+    out: dict[str, list] = {}
+    if "val" in sets and val_split == "test":
         warnings.warn("val_split=test: validation frames come from the TEST split, so the validation score (and "
                       "test_ckpt=best) sees the test data; use it to watch training, not to choose anything",
                       stacklevel=3)
-        val = [test[i] for i in evenly_spaced(len(test), val_frames)]
-    else:
+        test = split("test")
+        out["val"] = [test[i] for i in evenly_spaced(len(test), val_frames)]
+    if val_split == "train" and ("val" in sets or "train" in sets):
         if val_frames is None:
             raise ValueError("val_frames=null with val_split=train would hold out every training frame")
+        train = split("train")
         held = held_out_scenes(train, val_frames)
-        val = [train[i] for i in held]
+        if "val" in sets:
+            out["val"] = [train[i] for i in held]
         held_set = set(held.tolist())
-        train = [f for i, f in enumerate(train) if i not in held_set]
-    train = train_frame_subset(train, train_fraction, subset_seed)
-    return {"train": train, "val": val, "test": test}
+        lists["train"] = [f for i, f in enumerate(train) if i not in held_set]
+    if "train" in sets:
+        out["train"] = train_frame_subset(split("train"), train_fraction, subset_seed)
+    if "test" in sets:
+        out["test"] = split("test")
+    return {name: out[name] for name in ALL_SETS if name in out}
