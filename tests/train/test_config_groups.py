@@ -55,3 +55,17 @@ def test_the_cpu_method_choices_live_in_model_configs():
     assert (cpu.loss.seg, cpu.loss.rot, cpu.heads_on_gt_mask) == (0.1, 0.01, False)
     large = compose_config("train", ["model=fsnet_cpu_large"]).model
     assert large.net.rot_coords and list(large.net.res_widths) == list(paper.net.res_widths)
+
+
+@pytest.mark.parametrize("data", ["nocs", "synthetic", "linemod", "linemod_synthetic"])
+def test_the_test_point_config_matches_the_datamodules_defaults(data):
+    """The DataModules' test-time defaults (used without Hydra) and the data configs say the same."""
+    from fsnet.data.components.points import PointConfig
+    from fsnet.data.nocs_datamodule import TEST_POINT_DEFAULTS
+
+    cfg = compose_config("train", [f"data={data}"])
+    test_points = OmegaConf.to_container(cfg.data.test_points, resolve=True)
+    from_yaml = PointConfig.from_mapping(test_points)
+    from_python = PointConfig.from_mapping({k: v for k, v in test_points.items() if k not in TEST_POINT_DEFAULTS},
+                                           **TEST_POINT_DEFAULTS)
+    assert from_yaml == from_python
