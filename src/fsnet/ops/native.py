@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
+import socket
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -30,6 +32,52 @@ _ARCH_FLAGS = {
 }
 """Instruction-set flags per torch CPU capability; the capability is part of the build's name, so one
 extension cache shared by different machines (a network home directory) never serves the wrong code."""
+
+
+BUILDER_FILE = "fsnet_builder"
+"""File in the build folder naming the process (``host pid``) that started the build; torch's own ``lock`` file
+says nothing about its owner."""
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, another user's
+        return True
+    return True
+
+
+def clear_stale_build_lock(build_dir: Path) -> bool:
+    """Remove the ``lock`` of a build whose builder process on this host has died (a build interrupted by
+    Ctrl-C or a kill leaves it, and every later process would wait for it forever). Returns whether it did.
+
+    Args:
+        build_dir: the extension's build folder in torch's extension cache.
+    """
+    lock, builder = build_dir / "lock", build_dir / BUILDER_FILE
+    if not lock.exists() or not builder.exists():
+        return False
+    try:
+        host, pid = builder.read_text().split()
+        pid = int(pid)
+    except ValueError:
+        return False
+    if host != socket.gethostname() or _process_alive(pid):
+        return False
+    warnings.warn(f"fsnet: removing the lock of an interrupted kernel build in {build_dir} (its process {pid} "
+                  "is gone); building again", RuntimeWarning, stacklevel=3)
+    lock.unlink(missing_ok=True)
+    return True
+
+
+def _claim_build(build_dir: Path) -> None:
+    """Record this process as the builder when no build is running (see :data:`BUILDER_FILE`)."""
+    clear_stale_build_lock(build_dir)
+    if not (build_dir / "lock").exists():
+        build_dir.mkdir(parents=True, exist_ok=True)
+        (build_dir / BUILDER_FILE).write_text(f"{socket.gethostname()} {os.getpid()}")
 
 
 def _cpu_capability() -> str:
@@ -50,8 +98,10 @@ def _load() -> tuple[ModuleType | None, str | None]:
         # The source folder is part of the name: torch rebuilds an extension whose recorded source paths
         # differ, so two checkouts sharing one cache would otherwise rebuild each other's build every run.
         digest = hashlib.sha1(text + " ".join(flags).encode() + str(SOURCE_DIR.resolve()).encode()).hexdigest()[:12]
+        name = f"fsnet_gcn3d_{capability.lower()}_{digest}"
+        _claim_build(Path(cpp_extension._get_build_directory(name, verbose=False)))
         module = cpp_extension.load(
-            name=f"fsnet_gcn3d_{capability.lower()}_{digest}",
+            name=name,
             sources=[str(SOURCE_DIR / f) for f in SOURCES],
             extra_include_paths=[str(SOURCE_DIR)],
             extra_cflags=["-O3", "-fopenmp", *flags],
