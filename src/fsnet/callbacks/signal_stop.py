@@ -25,6 +25,8 @@ import lightning as L
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 
+from fsnet.utils.signals import exit_status
+
 STOP_SIGNALS: tuple[str, ...] = ("SIGTERM", "SIGINT")
 
 
@@ -40,7 +42,7 @@ class StoppedBySignal(Exception):
     def __init__(self, signum: int, checkpoint: Path, epoch: int, step: int) -> None:
         self.signal_name = signal.Signals(signum).name
         self.checkpoint = checkpoint
-        self.exit_status = 128 + int(signum)
+        self.exit_status = exit_status(signum)
         super().__init__(f"stopped on {self.signal_name} in epoch {epoch} after {step} optimiser steps; wrote "
                          f"{checkpoint}; resume with ckpt_path={checkpoint}")
 
