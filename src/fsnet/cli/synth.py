@@ -27,11 +27,14 @@ from fsnet.utils.config import CONFIG_DIR
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="synth", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    """Generate the dataset the composed config describes; exits with status 1 when it refuses."""
+    """Generate the dataset the composed config describes; exits with status 1 when it refuses, and with
+    ``128 + signal number`` (130 Ctrl-C, 143 SIGTERM) when stopped, leaving a dataset that ``resume=true``
+    completes."""
     # Imported here so that `fsnet-synth --help` stays fast.
     from fsnet.formats.nocs import DATASET_CARD
     from fsnet.synth.generate import generate_dataset
     from fsnet.synth.refusal import DatasetExistsError
+    from fsnet.synth.stop import GenerationStopped
 
     start = time.perf_counter()
     try:
@@ -39,6 +42,9 @@ def main(cfg: DictConfig) -> None:
     except (DatasetExistsError, ValueError) as err:
         print(f"fsnet-synth: error: {err}", file=sys.stderr)
         sys.exit(1)
+    except GenerationStopped as stop:  # Ctrl-C / SIGTERM: the workers are stopped, the card says incomplete
+        print(f"fsnet-synth: {stop}", file=sys.stderr)
+        sys.exit(stop.exit_status)
     seconds = time.perf_counter() - start
     card = json.loads((root / DATASET_CARD).read_text(encoding="utf-8"))
     counts = card.get("counts", {})

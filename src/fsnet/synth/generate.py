@@ -14,6 +14,9 @@ Determinism: frames depend on ``(seed, split, scene, frame)`` only, so the files
 number of workers and a run can be resumed frame by frame. Each format writes a frame atomically with its
 completion marker last (NOCS: the label; BOP: the image's entry in ``scene_gt_info.json``), so an
 interrupted run never leaves a frame that looks complete but is not.
+
+Ctrl-C and SIGTERM stop a run alike (:class:`fsnet.synth.stop.GenerationStopped`): the pool is terminated and
+joined, the temporary files of the frames being written are removed, and the card stays incomplete.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +37,12 @@ from tqdm import tqdm
 from fsnet.formats.nocs import DATASET_CARD, write_dataset_card
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameWorker, library_for, output_for
-from fsnet.synth.output import FrameSummary, SynthOutput
+from fsnet.synth.output import FrameSummary, SynthOutput, Task
 from fsnet.synth.refusal import DatasetExistsError, Fix
 from fsnet.synth.shape_library import ShapeLibrary
+from fsnet.synth.stop import GenerationStopped
 from fsnet.utils.atomic import TEMP_GLOB
+from fsnet.utils.signals import interrupt_on
 
 log = logging.getLogger(__name__)
 
@@ -74,13 +79,38 @@ _PROCESS_WORKER: FrameWorker | None = None
 def _init_process(cfg: SynthConfig, library: ShapeLibrary) -> None:
     global _PROCESS_WORKER
     cv2.setNumThreads(1)  # one frame per process: no nested thread pools competing for the cores
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it terminates the pool
+    # Ctrl-C (sent to the whole process group) is the parent's: it terminates the pool. SIGTERM keeps its
+    # default, ending the process at once: it is how Pool.terminate stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _PROCESS_WORKER = FrameWorker(cfg, library)
 
 
 def _process_task(task: tuple[str, int, int]) -> FrameSummary:
     assert _PROCESS_WORKER is not None, "pool process without initializer"
     return _PROCESS_WORKER(task)
+
+
+def _write_frames(cfg: SynthConfig, library: ShapeLibrary, tasks: Sequence[Task], workers: int,
+                  on_frame: Callable[[FrameSummary], None]) -> None:
+    """Write the frames of ``tasks`` in this process (``workers <= 1``) or a pool of ``workers`` processes,
+    calling ``on_frame`` with each summary in output order; an exception, Ctrl-C included, terminates and
+    joins the pool before it propagates."""
+    if workers <= 1:
+        worker = FrameWorker(cfg, library)
+        for task in tasks:
+            on_frame(worker(task))
+        return
+    # Not fork: the caller may hold threads (tqdm's monitor, torch) that a forked child inherits mid-lock.
+    # Like spawn, forkserver needs the caller's script to guard its entry point.
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload([__name__])  # workers fork with numpy, cv2, trimesh loaded
+    else:  # pragma: no cover - not on POSIX
+        ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_process, initargs=(cfg, library)) as pool:
+        # In order, one frame per message: frames are independent, so results match workers=1.
+        for summary in pool.imap(_process_task, tasks, chunksize=1):
+            on_frame(summary)
 
 
 def available_cores() -> int:
@@ -245,31 +275,24 @@ def generate_dataset(cfg: SynthConfig | Mapping[str, Any]) -> Path:
     summaries: list[FrameSummary] = []
     bar = tqdm(total=len(tasks), desc=GENERATOR, unit="frame", file=sys.stderr, dynamic_ncols=True,
                disable=None if cfg.progress is None else not cfg.progress)
+
+    def on_frame(summary: FrameSummary) -> None:
+        summaries.append(summary)
+        output.record(summary)
+        bar.update()
+
     try:
-        if workers <= 1:
-            worker = FrameWorker(cfg, library)
-            for task in tasks:
-                summaries.append(worker(task))
-                output.record(summaries[-1])
-                bar.update()
-        else:
-            # Not fork: the caller may hold threads (tqdm's monitor, torch) that a forked child inherits
-            # mid-lock. Like spawn, forkserver needs the caller's script to guard its entry point.
-            if "forkserver" in mp.get_all_start_methods():
-                ctx = mp.get_context("forkserver")
-                ctx.set_forkserver_preload([__name__])  # workers fork with numpy, cv2, trimesh loaded
-            else:  # pragma: no cover - not on POSIX
-                ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_process, initargs=(cfg, library)) as pool:
-                # In order, one frame per message: frames are independent, so results match workers=1.
-                for summary in pool.imap(_process_task, tasks, chunksize=1):
-                    summaries.append(summary)
-                    output.record(summary)
-                    bar.update()
+        with interrupt_on([signal.SIGTERM]):  # SIGTERM takes Ctrl-C's path: the pool's exit terminates it
+            _write_frames(cfg, library, tasks, workers, on_frame)
+            output.finish(root, summaries)
+    except KeyboardInterrupt as interrupt:  # the workers are stopped (the pool terminated and joined) by now
+        _remove_temp_files(root, output)  # of frames a worker was writing when it was stopped
+        raise GenerationStopped(getattr(interrupt, "signum", signal.SIGINT), root, len(summaries),
+                                len(tasks)) from None
     finally:
         bar.close()
-    output.finish(root, summaries)
     write_dataset_card(root, _card(cfg, output, summaries))
     skipped = sum(s.skipped for s in summaries)
     log.info("%s: %d frames (%d kept from before) in %s", GENERATOR, len(summaries), skipped, root)
     return root
+

@@ -30,6 +30,10 @@ class Fix(Enum):
     """Remove the data that is in the way by hand (the generator never deletes what it did not write)."""
 
 
+RESUME_COMMAND = "fsnet-synth root={root} resume=true"
+"""The command that completes an interrupted generation into ``{root}`` (with the settings it was started
+with)."""
+
 WORDINGS: dict[str, dict[Fix, str]] = {
     "fsnet-synth": {
         Fix.OVERWRITE: "pass overwrite=true to regenerate it",
@@ -40,8 +44,8 @@ WORDINGS: dict[str, dict[Fix, str]] = {
     },
     "fsnet-train": {
         Fix.OVERWRITE: "delete the folder",
-        Fix.RESUME: "complete the interrupted generation with `fsnet-synth root={root} resume=true` and the "
-                    "settings it was started with",
+        Fix.RESUME: f"complete the interrupted generation with `{RESUME_COMMAND}` and the settings it was "
+                    "started with",
         Fix.SAME_CONFIG: "use the data.generate settings the folder was generated with",
         Fix.OTHER_ROOT: "point data.root elsewhere",
         Fix.REMOVE: "remove it yourself",
