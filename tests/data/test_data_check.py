@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fsnet.cli.data import main
-from fsnet.formats.nocs import write_dataset_card
+from fsnet.formats.dataset_card import write_dataset_card
 from fsnet.utils.safe_pickle import safe_load
 from nocs_tiny import H, W
 

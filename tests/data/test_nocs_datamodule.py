@@ -24,8 +24,9 @@ from fsnet.data.components.nocs_objects import (
 from fsnet.data.components.points import pixel_point
 from fsnet.data.components.splits import evenly_spaced, train_frame_subset
 from fsnet.data.nocs_datamodule import NocsDataModule
+from fsnet.formats.dataset_card import write_dataset_card
 from fsnet.formats.detections import Detection, load_detections, save_detections
-from fsnet.formats.nocs import IncompleteDatasetError, write_dataset_card
+from fsnet.formats.nocs import IncompleteDatasetError
 from fsnet.utils.config import CONFIG_DIR
 from nocs_tiny import FRAMES
 

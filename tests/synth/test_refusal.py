@@ -7,7 +7,7 @@ import pickle
 import pytest
 from synth_tiny import tiny
 
-from fsnet.formats.nocs import write_dataset_card
+from fsnet.formats.dataset_card import write_dataset_card
 from fsnet.synth.generate import GENERATOR, generate_dataset
 from fsnet.synth.refusal import DatasetExistsError, Fix
 

@@ -24,9 +24,9 @@ from tqdm import tqdm
 from fsnet.cli.data_bop import run_bop_check
 from fsnet.constants import CATEGORIES, MASK_BACKGROUND, NUM_CATEGORIES, category_name
 from fsnet.formats.bop import is_bop_root
+from fsnet.formats.dataset_card import DATASET_CARD
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
 from fsnet.formats.nocs import (
-    DATASET_CARD,
     DEFAULT_BBOX_TOL_PX,
     DEFAULT_ROT_TOL,
     SPLITS,

@@ -31,7 +31,7 @@ def main(cfg: DictConfig) -> None:
     ``128 + signal number`` (130 Ctrl-C, 143 SIGTERM) when stopped, leaving a dataset that ``resume=true``
     completes."""
     # Imported here so that `fsnet-synth --help` stays fast.
-    from fsnet.formats.nocs import DATASET_CARD
+    from fsnet.formats.dataset_card import DATASET_CARD
     from fsnet.synth.generate import generate_dataset
     from fsnet.synth.refusal import DatasetExistsError
     from fsnet.synth.stop import GenerationStopped

@@ -57,7 +57,7 @@ from fsnet.formats.bop.writer import (
     write_scene_annotations,
     write_test_targets,
 )
-from fsnet.formats.nocs import DATASET_CARD, SPLITS
+from fsnet.formats.dataset_card import DATASET_CARD
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.model_symmetry import find_symmetries
 from fsnet.synth.output import FrameSummary, SynthOutput, Task
@@ -65,6 +65,7 @@ from fsnet.synth.render import Camera, RenderOutput, SceneObject, render
 from fsnet.synth.scene import Scene
 from fsnet.synth.shape_library import ShapeLibrary
 from fsnet.synth.shapes import ShapeModel
+from fsnet.synth.splits import SPLITS
 from fsnet.synth.view import RenderedView
 
 NEAR_M = 0.05

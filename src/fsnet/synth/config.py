@@ -14,12 +14,12 @@ from typing import Any
 import numpy as np
 
 from fsnet.constants import CATEGORIES, NOCS_REAL_INTRINSICS, category_id
-from fsnet.formats.nocs import SPLITS
 from fsnet.synth.linemod_objects import LINEMOD_OBJECT_IDS, make_linemod_object
 from fsnet.synth.render import Camera
 from fsnet.synth.scene import SceneConfig
 from fsnet.synth.sensor import DepthSensorConfig
 from fsnet.synth.shape_library import ShapeLibrary
+from fsnet.synth.splits import SPLITS
 
 RUN_KEYS: tuple[str, ...] = ("root", "workers", "overwrite", "resume", "progress")
 """Config keys that control a run but not its content (left out of the dataset card)."""

@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from fsnet.formats.nocs import SPLITS, check_split
 from fsnet.synth.bop_output import BopOutput
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.nocs_output import NocsOutput
@@ -20,6 +19,7 @@ from fsnet.synth.output import FrameSummary, SynthOutput, Task
 from fsnet.synth.render_parts import RenderPart
 from fsnet.synth.scene import Scene, sample_scene, sample_view
 from fsnet.synth.shape_library import ShapeLibrary
+from fsnet.synth.splits import SPLITS, check_split
 from fsnet.synth.view import render_view
 
 _SCENE_STREAM, _VIEW_STREAM, _RENDER_STREAM = 1, 2, 3

@@ -21,7 +21,6 @@ joined, the temporary files of the frames being written are removed, and the car
 
 from __future__ import annotations
 
-import json
 import logging
 import multiprocessing as mp
 import os
@@ -34,7 +33,7 @@ from typing import Any
 import cv2
 from tqdm import tqdm
 
-from fsnet.formats.nocs import DATASET_CARD, write_dataset_card
+from fsnet.formats.dataset_card import DATASET_CARD, read_dataset_card, write_dataset_card
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameWorker, library_for, output_for
 from fsnet.synth.output import FrameSummary, SynthOutput, Task
@@ -125,12 +124,9 @@ def available_cores() -> int:
 
 
 def _read_card(root: Path) -> dict[str, Any] | None:
-    path = root / DATASET_CARD
-    if not path.is_file():
-        return None
     try:
-        card = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        card = read_dataset_card(root)
+    except (OSError, ValueError):  # unreadable: not a card fsnet-synth wrote
         return None
     return card if isinstance(card, dict) else None
 

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from fsnet.constants import CATEGORIES, MASK_BACKGROUND, category_id
+from fsnet.formats.dataset_card import DATASET_CARD
 from fsnet.formats.nocs import (
-    DATASET_CARD,
     MODELS_DIR,
     SPLITS,
     SUBSET_DIR,

@@ -18,8 +18,9 @@ import trimesh
 
 from fsnet.constants import CATEGORIES, HANDLE_CATEGORY, category_id
 from fsnet.formats.bop.paths import model_name
-from fsnet.formats.nocs import SPLITS, models_dir
+from fsnet.formats.nocs import models_dir
 from fsnet.synth.shapes import ShapeModel, estimate_handle_faces, make_model, normalise_mesh
+from fsnet.synth.splits import SPLITS, check_split
 from fsnet.utils.atomic import atomic_write_bytes
 
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".ply")
@@ -113,8 +114,7 @@ class ShapeLibrary:
         root = Path(path)
         if not root.is_dir():
             raise ValueError(f"mesh folder {root} does not exist or is not a folder")
-        if split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        check_split(split)
         stray = sorted(p.name for p in root.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
         if stray:
             raise ValueError(
@@ -191,8 +191,7 @@ class ShapeLibrary:
 
     def split(self, split: str) -> tuple[ShapeModel, ...]:
         """Models of one split (``"train"`` or ``"test"``), including those of both splits (split None)."""
-        if split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        check_split(split)
         return tuple(m for m in self._models if m.split in (split, None))
 
     def of_category(self, category: str, split: str | None = None) -> tuple[ShapeModel, ...]:

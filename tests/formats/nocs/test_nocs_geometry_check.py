@@ -13,7 +13,8 @@ import pytest
 
 from fsnet.cli.data import main
 from fsnet.constants import CATEGORY_ID, MASK_BACKGROUND, NOCS_REAL_INTRINSICS
-from fsnet.formats.nocs import GeometryTolerances, NocsLayout, measure_frame, write_dataset_card
+from fsnet.formats.dataset_card import write_dataset_card
+from fsnet.formats.nocs import GeometryTolerances, NocsLayout, measure_frame
 
 H, W = 480, 640  # NOCS-REAL's camera; the folder has no dataset card, so the reader assumes it
 # model name -> (category, metric bounding-box extents in metres, as NOCS-REAL's <model>.txt holds them)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fsnet.constants import MASK_BACKGROUND, NOCS_REAL_INTRINSICS
-from fsnet.formats.nocs import IncompleteDatasetError, MetaEntry, NocsFrame, NocsLayout, write_dataset_card
+from fsnet.formats.dataset_card import write_dataset_card
+from fsnet.formats.nocs import IncompleteDatasetError, MetaEntry, NocsFrame, NocsLayout
 from fsnet.utils.safe_pickle import UnsafePickleError
 from nocs_tiny import FRAMES, H, W, make_frame, model_extents
 

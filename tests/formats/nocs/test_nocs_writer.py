@@ -11,9 +11,7 @@ import pytest
 from fsnet.formats.nocs import (
     SUFFIXES,
     NocsFrame,
-    NocsLayout,
     frame_prefix,
-    write_dataset_card,
     write_frame,
     write_split_list,
 )
@@ -134,15 +132,3 @@ def test_write_split_list_accepts_frames_and_names(tmp_path):
     with pytest.raises(ValueError, match="must be a relative path"):
         write_split_list(tmp_path, "test", ["/abs/0000"])
 
-
-
-def test_dataset_card_round_trip(tmp_path):
-    (tmp_path / "Real").mkdir()
-    assert NocsLayout(tmp_path).dataset_card() is None
-    write_dataset_card(tmp_path, {"seed": 3, "generator": "fsnet-synth", "frames": {"train": 2}})
-    card = NocsLayout(tmp_path).dataset_card()
-    assert card == {"frames": {"train": 2}, "generator": "fsnet-synth", "seed": 3}
-    assert (tmp_path / "dataset_card.json").read_text().startswith('{\n  "frames": {\n    "train": 2')
-    (tmp_path / "dataset_card.json").write_text("{oops")
-    with pytest.raises(ValueError, match="dataset_card.json: not valid JSON"):
-        NocsLayout(tmp_path).dataset_card()

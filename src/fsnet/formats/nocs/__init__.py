@@ -7,7 +7,9 @@
 - :mod:`.obj`: the normalised models (``obj_models/real_{split}/*.obj``);
 - :mod:`.check`: checking a frame (``fsnet-data check``);
 - :mod:`.geometry_check`: checking a frame's label poses against its depth, NOCS map and models;
-- :mod:`.writer`: writing frames, split lists and the dataset card.
+- :mod:`.writer`: writing frames and split lists.
+
+The dataset card, shared with the BOP layout, is :mod:`fsnet.formats.dataset_card`.
 """
 
 from fsnet.formats.nocs.check import DEFAULT_BBOX_TOL_PX, FrameCheck, check_frame, consistency_problems
@@ -30,7 +32,6 @@ from fsnet.formats.nocs.labels import (
     pose_matrices,
 )
 from fsnet.formats.nocs.layout import (
-    DATASET_CARD,
     MODELS_DIR,
     REQUIRED_FILES,
     SPLITS,
@@ -47,6 +48,6 @@ from fsnet.formats.nocs.layout import (
 )
 from fsnet.formats.nocs.meta import MetaEntry, format_meta, parse_meta
 from fsnet.formats.nocs.obj import obj_extents, read_obj_vertices
-from fsnet.formats.nocs.writer import PICKLE_PROTOCOL, write_dataset_card, write_frame, write_split_list
+from fsnet.formats.nocs.writer import PICKLE_PROTOCOL, write_frame, write_split_list
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -11,14 +11,13 @@ rest of fsnet sees one format::
     ROOT/Real/{train,test}/scene_K/NNNN_label.pkl   preprocessed labels (restricted unpickler, :mod:`.labels`)
     ROOT/Real/{train,test}_list.txt                 frames relative to ROOT/Real (``train/scene_1/0000``)
     ROOT/obj_models/real_{train,test}/<model_name>.obj   normalised models (bounding-box diagonal 1)
-    ROOT/dataset_card.json                          optional description written by the generator
+    ROOT/dataset_card.json                          optional description (:mod:`fsnet.formats.dataset_card`)
 
 :mod:`.writer` writes it, :mod:`.check` checks it.
 """
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from fsnet.constants import INTRINSICS_KEYS, NOCS_REAL_INTRINSICS
+from fsnet.formats.dataset_card import DATASET_CARD, read_dataset_card
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, load_png
 from fsnet.formats.nocs.coord import decode_coord
 from fsnet.formats.nocs.labels import complete_label, label_problems
@@ -39,7 +39,6 @@ SUBSET_DIR = "Real"
 """Folder under the dataset root holding the frames and split lists."""
 MODELS_DIR = "obj_models"
 """Folder under the dataset root holding the models."""
-DATASET_CARD = "dataset_card.json"
 
 SUFFIXES: dict[str, str] = {
     "color": "_color.png",
@@ -272,14 +271,8 @@ class NocsLayout:
         return self._extents[key].copy()
 
     def dataset_card(self) -> dict[str, Any] | None:
-        """The parsed ``dataset_card.json``, or None when there is none."""
-        path = self.root / DATASET_CARD
-        if not path.is_file():
-            return None
-        try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        """The parsed ``dataset_card.json``, or None when there is none (:func:`read_dataset_card`)."""
+        return read_dataset_card(self.root)
 
     def require_complete(self) -> None:
         """Refuse a folder whose generation was interrupted: its card says ``"complete": false``.

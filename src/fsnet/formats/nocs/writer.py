@@ -1,4 +1,4 @@
-"""Writing the NOCS layout: frames, split lists and the dataset card, atomically and deterministically.
+"""Writing the NOCS layout: frames and split lists, atomically and deterministically.
 
 Every file appears atomically (:mod:`fsnet.utils.atomic`) and the label pickle of a frame is written last,
 so a frame is complete if and only if its label file exists. Writes are deterministic byte for byte (fixed
@@ -18,9 +18,9 @@ from fsnet.formats.images import encode_png
 from fsnet.formats.nocs.check import DEFAULT_BBOX_TOL_PX, consistency_problems
 from fsnet.formats.nocs.coord import encode_coord
 from fsnet.formats.nocs.labels import canonical_label, label_problems
-from fsnet.formats.nocs.layout import DATASET_CARD, SUBSET_DIR, NocsFrame, check_split, relative_frame_parts
+from fsnet.formats.nocs.layout import SUBSET_DIR, NocsFrame, check_split, relative_frame_parts
 from fsnet.formats.nocs.meta import format_meta, parse_meta
-from fsnet.utils.atomic import atomic_write_bytes, atomic_write_files, atomic_write_json
+from fsnet.utils.atomic import atomic_write_bytes, atomic_write_files
 from fsnet.utils.safe_pickle import UnsafePickleError, safe_loads
 
 PICKLE_PROTOCOL = 4
@@ -142,7 +142,3 @@ def write_split_list(root: str | Path, split: str, frames: Iterable[str | NocsFr
         lines.append("/".join(relative_frame_parts(name, "frames")) + "\n")
     return atomic_write_bytes(real_dir / f"{split}_list.txt", "".join(lines).encode("utf-8"))
 
-
-def write_dataset_card(root: str | Path, card: Mapping[str, Any]) -> Path:
-    """Write ``ROOT/dataset_card.json`` atomically (sorted keys, 2-space indent: deterministic)."""
-    return atomic_write_json(Path(root) / DATASET_CARD, card, indent=2, sort_keys=True)
