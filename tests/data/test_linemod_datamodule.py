@@ -122,3 +122,26 @@ def test_a_bop_folder_with_only_the_test_split_serves_the_test_stage(tiny_bop_co
     assert len(dm.test_set) > 0 and dm.test_set[0] is not None
     with pytest.raises((FileNotFoundError, ValueError), match="train"):
         module(tiny_bop_copy).setup("fit")
+
+
+
+def test_a_test_sample_is_drawn_from_the_evaluation_generator_of_its_image_and_slot(tiny_bop):
+    """The generator PoseEstimator draws from too: fsnet-eval gets the test DataModule's samples."""
+    from fsnet.data.components.nocs_objects import evaluation_generator, object_item
+
+    def sample_of_last_image(seed):
+        dm = module(tiny_bop[0], seed=seed)
+        dm.setup("test")
+        test = dm.test_set
+        last = len(test.frames) - 1
+        (item,) = test.items_of_frame(last)
+        depth, mask = test.frame_images(last)
+        K, depth_scale = test.frame_camera(last)
+        own = object_item(depth, mask, K, test.object_query(int(item)), test.cfg, last,
+                          generator=evaluation_generator(seed, last, 0), depth_scale=depth_scale, classes=test.classes)
+        return test[int(item)], own
+
+    sample, own = sample_of_last_image(3)
+    assert torch.equal(sample["points"], own["points"]) and int(sample["frame_index"]) == 2
+    assert int(sample["instance_id"]) == int(own["instance_id"]) == 0
+    assert not torch.equal(sample["points"], sample_of_last_image(4)[0]["points"])  # the seed matters

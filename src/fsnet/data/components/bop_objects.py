@@ -19,9 +19,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from fsnet.data.components.nocs_objects import match_detections
+from fsnet.data.components.nocs_objects import (
+    ObjectQuery,
+    evaluation_generator,
+    frame_slots,
+    match_detections,
+    object_item,
+)
 from fsnet.data.components.object_classes import ObjectClasses
-from fsnet.data.components.points import ObjectTarget, PointConfig, make_object_sample
+from fsnet.data.components.points import ObjectTarget, PointConfig
 from fsnet.formats.bop import BOP_UNIT_M, BopGroundTruth, BopImage
 from fsnet.formats.detections import Detection
 
@@ -34,7 +40,8 @@ class BopObjectDataset(Dataset):
         classes: the dataset's classes (instances of other objects are left out).
         points: the stage's :class:`PointConfig` (or a mapping of its fields).
         train: training mode (jittered boxes, torch's global generator); otherwise each item draws from its
-            own generator seeded by ``(seed, index)``.
+            own generator (:func:`fsnet.data.components.nocs_objects.evaluation_generator` of ``(seed, image
+            index, slot in the image)``), as :class:`fsnet.inference.PoseEstimator` does.
         instances: per image the ground-truth indices to use (default: every instance of the classes with a
             visible pixel); the evaluation's targets are these.
         detections: test with these 2D detections instead (``frame`` = :attr:`BopImage.name`, ``class_id`` =
@@ -86,6 +93,7 @@ class BopObjectDataset(Dataset):
             ids = [np.array([g.obj_id for g in gts], dtype=np.int64) for gts in self._instances]
             self._item_frame, self._item_row = match_detections(self.detections, [im.name for im in self.frames],
                                                                 boxes, ids, match_iou)
+        self._item_slot = frame_slots(self._item_frame, len(self.frames))
 
     # ------------------------------------------------------------------------------------------ index
     @property
@@ -143,33 +151,43 @@ class BopObjectDataset(Dataset):
                 self._cache.popitem(last=False)
         return images
 
+    def items_of_frame(self, frame_index: int) -> np.ndarray:
+        """(k,) int64 indices of an image's items, in slot order (target order, or detections in file order)."""
+        items = np.flatnonzero(self._item_frame == frame_index)
+        return items[np.argsort(self._item_slot[items], kind="stable")]
+
+    def frame_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(depth (H, W) uint16 PNG units, instance mask (H, W) uint8)`` of an image (through the cache)."""
+        return self._images(frame_index)
+
+    def frame_camera(self, frame_index: int) -> tuple[torch.Tensor, float]:
+        """``(K (3, 3) float64 intrinsics, metres per depth PNG unit)`` of an image (its ``cam_K`` and
+        ``depth_scale``)."""
+        image = self.frames[frame_index]
+        return torch.as_tensor(image.K), image.depth_scale * BOP_UNIT_M
+
+    def object_query(self, index: int) -> ObjectQuery:
+        """What item ``index`` is made from: its box, object id, score, centre pixel and matched ground truth."""
+        f, row = int(self._item_frame[index]), int(self._item_row[index])
+        gt = self._instances[f][row] if row >= 0 else None
+        target = self._target(f, gt) if gt is not None else None
+        if self.detections is None:
+            return ObjectQuery(gt.box, gt.obj_id, 1.0, None, target)
+        det = self.detections[index]
+        return ObjectQuery(det.box, det.class_id, det.score, det.centre, target)
+
     def _generator(self, index: int) -> torch.Generator | None:
         if self.train:
             return None
-        return torch.Generator().manual_seed((self.seed * 1_000_003 + index) % (2**63 - 1))
+        return evaluation_generator(self.seed, int(self._item_frame[index]), int(self._item_slot[index]))
 
     def __getitem__(self, index: int) -> dict[str, Any] | None:
         if not -len(self) <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} objects")
         index = index % len(self)
-        f, row = int(self._item_frame[index]), int(self._item_row[index])
-        image = self.frames[f]
-        gt = self._instances[f][row] if row >= 0 else None
-        target = self._target(f, gt) if gt is not None else None
-        if self.detections is None:
-            box, class_id, score, centre_pixel = gt.box, gt.obj_id, 1.0, None
-        else:
-            det = self.detections[index]
-            box, class_id, score, centre_pixel = det.box, det.class_id, det.score, det.centre
+        f = int(self._item_frame[index])
         depth, mask = self._images(f)
-        sample, _ = make_object_sample(depth, mask, torch.as_tensor(image.K), box, class_id, self.cfg, target,
-                                       centre_pixel, jitter=self.train, generator=self._generator(index),
-                                       depth_scale=image.depth_scale * BOP_UNIT_M, classes=self.classes)
-        if sample is None:
-            return None
-        sample["frame_index"] = torch.tensor(f, dtype=torch.int64)
-        sample["instance_id"] = torch.tensor(gt.index if gt is not None else -1, dtype=torch.int64)
-        sample["score"] = torch.tensor(score, dtype=torch.float32)
-        sample["frame"] = image.name
-        sample["frame_gt"] = self.frame_targets(f)
-        return sample
+        K, depth_scale = self.frame_camera(f)
+        return object_item(depth, mask, K, self.object_query(index), self.cfg, f, self.frames[f].name,
+                           self.frame_targets(f), jitter=self.train, generator=self._generator(index),
+                           depth_scale=depth_scale, classes=self.classes)

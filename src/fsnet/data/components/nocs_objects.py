@@ -97,6 +97,22 @@ def evaluation_generator(seed: int, frame_index: int, slot: int) -> torch.Genera
     return torch.Generator().manual_seed(int(state[0]) >> 1)
 
 
+def frame_slots(item_frame: np.ndarray, num_frames: int) -> np.ndarray:
+    """(n,) int64 position of every item among its frame's items (stable, so in row / file order): the ``slot``
+    of :func:`evaluation_generator`.
+
+    Args:
+        item_frame: (n,) int64 frame index of every item.
+        num_frames: how many frames there are.
+    """
+    order = np.argsort(item_frame, kind="stable")
+    counts = np.bincount(item_frame, minlength=num_frames)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    slots = np.empty(len(order), dtype=np.int64)
+    slots[order] = np.arange(len(order)) - np.repeat(first, counts)
+    return slots
+
+
 def object_item(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tensor, query: ObjectQuery,
                 cfg: PointConfig, frame_index: int, frame_name: str = "",
                 frame_gt: Mapping[str, np.ndarray] | None = None, jitter: bool = False,
@@ -238,12 +254,7 @@ class NocsObjectDataset(Dataset):
                                             or [np.zeros(0, np.int64)]).astype(np.int64)
         else:
             self._item_frame, self._item_row = self._match(self.detections, match_iou)
-        # Position of every item among its frame's items (stable, so in row / file order).
-        order = np.argsort(self._item_frame, kind="stable")
-        counts = np.bincount(self._item_frame, minlength=len(self.frames))
-        first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-        self._item_slot = np.empty(len(order), dtype=np.int64)
-        self._item_slot[order] = np.arange(len(order)) - np.repeat(first, counts)
+        self._item_slot = frame_slots(self._item_frame, len(self.frames))
 
     # ------------------------------------------------------------------------------------------ index
     def _frame_gt(self, frame: NocsFrame) -> dict[str, np.ndarray]:
@@ -315,6 +326,10 @@ class NocsObjectDataset(Dataset):
     def frame_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         """``(depth (H, W) uint16 mm, mask (H, W) uint8)`` of a frame (through the frame cache)."""
         return self._images(frame_index)
+
+    def frame_camera(self, frame_index: int) -> tuple[torch.Tensor, float]:
+        """``(K (3, 3) float64 intrinsics, metres per depth unit)`` of a frame (one camera for the split)."""
+        return self.K, DEPTH_UNIT_M
 
     def object_query(self, index: int) -> ObjectQuery:
         """What item ``index`` is made from: its box, class, score, centre pixel and matched ground truth."""
@@ -467,6 +482,6 @@ def seed_worker(worker_id: int) -> None:
 
 __all__ = [
     "LIST_KEYS", "SAMPLE_SPEC", "FrameGroupedSampler", "NocsCollate", "NocsObjectDataset", "ObjectQuery",
-    "collate_samples", "empty_batch", "evaluation_generator", "match_detections", "object_item",
+    "collate_samples", "empty_batch", "evaluation_generator", "frame_slots", "match_detections", "object_item",
     "resolve_intrinsics", "seed_worker",
 ]
