@@ -63,6 +63,13 @@ def test_targets_file_can_be_chosen(tiny_bop, results, tmp_path):
     assert json.loads(out.read_text())["add_s"] == {"obj_000001": 1.0, "mean": 1.0}
 
 
+def test_objects_restrict_the_targets_to_a_models_objects(tiny_bop, results, tmp_path):
+    out = tmp_path / "m.json"
+    assert main(["--bop", str(tiny_bop[0]), str(results), "--objects", "10", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["add_s"] == {"obj_000010": 0.5, "mean": 0.5} and doc["num_targets"] == {"obj_000010": 2}
+
+
 def test_a_bad_row_names_line_and_field_and_nothing_is_written(tiny_bop, results, tmp_path, capsys):
     text = results.read_text().splitlines()
     text[3] = text[3].rsplit(",", 2)[0] + ",1 2,0.1"  # line 4: a t of two numbers

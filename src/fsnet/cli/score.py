@@ -8,7 +8,7 @@ every IoU mode asked for (default: ``nocs_legacy`` and ``exact``) and writes ``m
 With ``--bop ROOT`` it scores a BOP results CSV against the BOP data set at ROOT with ADD(-S) instead
 (:mod:`fsnet.cli.score_bop`)::
 
-    fsnet-score --bop data/lm results.csv [--targets test_targets_bop19.json] [--out metrics.json]
+    fsnet-score --bop data/lm results.csv [--targets test_targets_bop19.json] [--objects 1 2 4] [--out metrics.json]
 """
 
 from __future__ import annotations
@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--targets", type=Path, help="with --bop: the targets file (default: ROOT's "
                         "test_targets_bop19.json, else every annotated test instance)")
     parser.add_argument("--split", default="test", help="with --bop: the split folder of the targets (default test)")
+    parser.add_argument("--objects", type=int, nargs="+", metavar="OBJ_ID",
+                        help="with --bop: score only the targets of these object ids (default: every target)")
     return parser
 
 
@@ -53,7 +55,7 @@ def main_bop(args: argparse.Namespace) -> int:
         print(f"fsnet-score: error: --bop takes one results CSV, got {len(args.results)}", file=sys.stderr)
         return 2
     try:
-        document = score_bop(args.bop, args.results[0], args.targets, args.split)
+        document = score_bop(args.bop, args.results[0], args.targets, args.split, args.objects)
     except (ValueError, FileNotFoundError) as err:
         print(f"fsnet-score: error: {err}", file=sys.stderr)
         return 2

@@ -1,16 +1,18 @@
 """``fsnet-score --bop ROOT RESULTS.csv``: ADD(-S) accuracy of a BOP results file against a BOP data set.
 
 The targets are those of ``test_targets_bop19.json`` (or ``--targets``; without the file, every annotated
-instance of the split). For each target (image, object, ``inst_count``) the ``inst_count`` highest-scored
-estimates of that object in that image are kept and matched, in score order, each to the not yet matched
-ground-truth instance with the smallest error (the ``inst_count`` most visible instances of the object are the
-candidates); a target instance left without an estimate is a failure. Errors and the accuracy rule:
-:mod:`fsnet.metrics.add_accuracy` (models from ``models_eval/`` when present, else ``models/``).
+instance of the split), only of the objects ``--objects`` when given. For each target (image, object,
+``inst_count``) the ``inst_count`` highest-scored estimates of that object in that image are kept and matched,
+in score order, each to the not yet matched ground-truth instance with the smallest error (the ``inst_count``
+most visible instances of the object are the candidates); a target instance left without an estimate is a
+failure. Errors and the accuracy rule: :mod:`fsnet.metrics.add_accuracy` (models from ``models_eval/`` when
+present, else ``models/``).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +34,7 @@ def split_targets(layout: BopLayout, split: str) -> list[BopTarget]:
 
 
 def score_bop(root: str | Path, results: str | Path, targets: str | Path | None = None,
-              split: str = "test") -> dict:
+              split: str = "test", objects: Sequence[int] | None = None) -> dict:
     """The ADD(-S) document (:func:`fsnet.metrics.add_accuracy.add_tables`) of a results CSV.
 
     Args:
@@ -41,6 +43,8 @@ def score_bop(root: str | Path, results: str | Path, targets: str | Path | None 
         targets: the targets file, relative to ``root`` or absolute (None: ``test_targets_bop19.json`` when the
             root has it, else every annotated instance of ``split``).
         split: the split folder the targets refer to.
+        objects: score only the targets of these object ids (a model of some of the data set's objects, as
+            ``data.objects`` chooses them; None: every target).
 
     Raises:
         ValueError, FileNotFoundError: an unreadable results file, targets file or data set; a target whose
@@ -54,6 +58,8 @@ def score_bop(root: str | Path, results: str | Path, targets: str | Path | None 
         target_list = layout.targets()
     else:
         target_list = split_targets(layout, split)
+    if objects is not None:
+        target_list = [t for t in target_list if t.obj_id in {int(o) for o in objects}]
     if not target_list:
         raise ValueError(f"{root}: no targets to score")
     infos = layout.models_info
