@@ -39,3 +39,17 @@ def detector_config(root: Path, out: Path, *extra: str):
     OmegaConf.update(cfg, "paths.output_dir", str(out / "run"), force_add=True)
     GlobalHydra.instance().clear()
     return cfg
+
+
+def linemod_pose_config(root: Path, out: Path, *extra: str):
+    """``conf/train.yaml`` for a seconds-long tiny FS-Net ``+experiment=linemod`` run on the BOP folder ``root``
+    (every object of its models_info), outputs under ``out``."""
+    GlobalHydra.instance().clear()
+    cfg = compose_config("train", [
+        f"data.root={root}", f"paths.log_dir={out}", "+experiment=linemod", "model=fsnet_tiny", "data.objects=null",
+        "data.val_split=test", "data.val_frames=2", "data.batch_size=2", "data.train_points.n_points=128",
+        "data.train_points.min_object_points=5", "data.test_points.n_points=128", "~callbacks.pose_images",
+        "trainer.max_epochs=1", "trainer.num_sanity_val_steps=0", *QUIET, *extra])
+    OmegaConf.update(cfg, "paths.output_dir", str(out / "run"), force_add=True)
+    GlobalHydra.instance().clear()
+    return cfg

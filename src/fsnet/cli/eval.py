@@ -1,4 +1,4 @@
-"""``fsnet-eval``: evaluate a trained FS-Net (and detector) on a NOCS-layout split (Hydra app, ``conf/eval.yaml``).
+"""``fsnet-eval``: evaluate a trained FS-Net (and detector) on a test split (Hydra app, ``conf/eval.yaml``).
 
 Examples::
 
@@ -6,9 +6,13 @@ Examples::
     fsnet-eval pose_ckpt=... boxes=detector detector_ckpt=logs/detector_tiny/runs/<time>/checkpoints/last.ckpt
     fsnet-eval pose_ckpt=... boxes=detections data.detections=.../detections_test.json
     fsnet-eval pose_ckpt=... data=nocs data.root=/path/to/NOCS out=eval/nocs_real   # only Real/test is needed
+    fsnet-eval pose_ckpt=logs/linemod/runs/<time>/checkpoints/last.ckpt data=linemod_synthetic
 
-Writes ``out/results/*.pkl`` (NOCS result files), ``metrics.json``, ``timing.json``, ``curves.png`` and
-``poses/*.png`` (:mod:`fsnet.inference.nocs_eval`) and prints the tables as ``fsnet-train`` does.
+The data config's DataModule class chooses the evaluation (:data:`EVALUATIONS`): a NOCS-layout split
+(:mod:`fsnet.inference.nocs_eval`: ``out/results/*.pkl`` NOCS result files, ``metrics.json``, ``timing.json``,
+``curves.png``, ``poses/*.png``) or a BOP folder's test targets (:mod:`fsnet.inference.bop_eval`:
+``results.csv``, ``metrics.json`` (ADD(-S)), ``timing.json``, ``poses/*.png``). Either prints its tables as
+``fsnet-train`` does.
 """
 
 from __future__ import annotations
@@ -18,24 +22,42 @@ import os
 # As fsnet-train: idle OpenMP threads must not spin while the data side works.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import importlib  # noqa: E402
 import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from typing import Any  # noqa: E402
 
 import hydra  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR  # noqa: E402
 
+EVALUATIONS: dict[str, str] = {
+    "fsnet.data.nocs_datamodule.NocsDataModule": "fsnet.inference.nocs_eval",
+    "fsnet.data.linemod_datamodule.LinemodDataModule": "fsnet.inference.bop_eval",
+}
+"""The data config's DataModule class (``data._target_``) -> the module whose ``evaluate_config`` evaluates it."""
+
+
+def evaluation_of(data: DictConfig) -> Callable[[DictConfig, Any], Any]:
+    """The ``evaluate_config(cfg, estimator)`` of the data config's kind (:data:`EVALUATIONS`).
+
+    Raises:
+        ValueError: a data config of another kind (whole frames for the detector, say).
+    """
+    target = data.get("_target_")
+    if target not in EVALUATIONS:
+        raise ValueError(f"data: fsnet-eval evaluates the per-object data configs ({', '.join(EVALUATIONS)}), "
+                         f"got data._target_={target!r}")
+    return importlib.import_module(EVALUATIONS[target]).evaluate_config
+
 
 def evaluate(cfg: DictConfig):
-    """Run ``conf/eval.yaml``'s evaluation; returns :class:`fsnet.inference.nocs_eval.EvalResult`."""
+    """Run ``conf/eval.yaml``'s evaluation; returns :class:`fsnet.inference.split_run.EvalResult`."""
     import torch
 
-    from fsnet.data.components.nocs_objects import NocsObjectDataset
-    from fsnet.formats.detections import load_detections
-    from fsnet.formats.nocs import NocsLayout
-    from fsnet.inference.nocs_eval import BOX_SOURCES, evaluate_split
     from fsnet.inference.pose_estimator import PoseEstimator
+    from fsnet.inference.split_run import BOX_SOURCES
 
     boxes = cfg.boxes
     if boxes not in BOX_SOURCES:  # every argument checked before the networks load
@@ -44,22 +66,16 @@ def evaluate(cfg: DictConfig):
         raise ValueError("boxes=detector needs the detector checkpoint: detector_ckpt=PATH")
     if boxes == "detections" and not cfg.data.get("detections"):
         raise ValueError("boxes=detections needs a detections file: data.detections=PATH")
+    evaluate_config = evaluation_of(cfg.data)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     if cfg.get("retain_freed_memory", False):
         from fsnet.utils.allocator import retain_freed_memory
 
         retain_freed_memory()
-    layout = NocsLayout(cfg.data.root)
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
                                                device=cfg.device, fuse=cfg.fuse)
-    intrinsics = cfg.data.get("intrinsics")
-    intrinsics = OmegaConf.to_container(intrinsics) if intrinsics is not None else (
-        estimator.camera.to_dict() if estimator.camera is not None else None)
-    detections = load_detections(cfg.data.detections) if boxes == "detections" else None
-    dataset = NocsObjectDataset(layout, cfg.split, points=estimator.points, train=False, detections=detections,
-                                intrinsics=intrinsics, seed=estimator.seed, match_iou=cfg.data.get("match_iou", 0.5))
-    result = evaluate_split(estimator, dataset, boxes, Path(cfg.out), cfg.draw_frames, progress=cfg.progress)
+    result = evaluate_config(cfg, estimator)
     fps = result.timing["frames_per_second"]
     print("\n" + result.text)
     print(f"\n{result.timing['frames']} frames, {fps:.1f} frames/s end to end ({result.timing['device']}, "
