@@ -1,11 +1,17 @@
-# fsnet-eval: a trained FS-Net (and detector) on a NOCS-layout split, written as NOCS result files.
+# fsnet-eval: a trained FS-Net (and detector) on a test split. The data config's DataModule class picks the
+# evaluation (fsnet.cli.eval.EVALUATIONS):
+#   NOCS-layout data (data=synthetic, nocs): NOCS result files results/*.pkl, metrics.json (NOCS mAP), curves.png
+#   BOP data (data=linemod_synthetic, linemod): results.csv (BOP results, t in mm), metrics.json (ADD(-S), what
+#     fsnet-score --bop ROOT results.csv writes); the test targets (data.test_targets) of the checkpoint's objects
+# and both: timing.json, poses/*.png.
 #   fsnet-eval pose_ckpt=PATH data.root=ROOT                          (ground-truth boxes, test split)
 #   fsnet-eval pose_ckpt=PATH data.root=ROOT boxes=detector detector_ckpt=PATH
 #   fsnet-eval pose_ckpt=PATH data.root=ROOT boxes=detections data.detections=FILE
 #   fsnet-eval pose_ckpt=PATH data=nocs data.root=/path/to/NOCS out=eval/nocs_real
+#   fsnet-eval pose_ckpt=PATH data=linemod_synthetic                  (or data=linemod data.root=/path/to/lm)
 # The point settings and the sampling seed come from the pose checkpoint (fsnet.inference.checkpoint); the data
-# group gives the folder (data.root), the camera (data.intrinsics; null: the checkpoint's, else the dataset
-# card's, else NOCS-REAL's), the detections file and match_iou.
+# group gives the folder (data.root), the camera (NOCS: data.intrinsics; null: the checkpoint's, else the dataset
+# card's, else NOCS-REAL's; BOP: each image's cam_K), the detections file and match_iou.
 defaults:
   - _self_
   - paths: default
@@ -15,9 +21,9 @@ defaults:
 task_name: eval
 pose_ckpt: ???              # the FS-Net checkpoint (fsnet-train writes self-describing ones)
 detector_ckpt: null         # the detector checkpoint, for boxes=detector
-split: test                 # test | train
+split: test                 # test | train (NOCS); BOP data: test (data.test_split, the targets')
 boxes: gt                   # gt | detector | detections (data.detections=FILE)
-out: ${hydra:runtime.output_dir}   # results/, metrics.json, timing.json, curves.png, poses/
+out: ${hydra:runtime.output_dir}   # results/ | results.csv, metrics.json, timing.json, curves.png (NOCS), poses/
 draw_frames: 8              # overlay pictures of the first K frames (0: none)
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
