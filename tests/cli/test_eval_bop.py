@@ -122,3 +122,20 @@ def test_a_bop_folder_refuses_another_split_and_a_missing_targets_file(linemod_c
 def test_a_data_config_of_whole_frames_is_refused_before_anything_loads(tmp_path):
     with pytest.raises(ValueError, match="fsnet-eval evaluates the per-object data configs"):
         evaluate(eval_config(f"pose_ckpt={tmp_path / 'none.ckpt'}", "data=linemod_frames", f"out={tmp_path}"))
+
+
+def test_eval_on_the_detectors_boxes(linemod_ckpt, tiny_bop, tmp_path):
+    from fsnet.cli.train import train
+    from tiny_runs import detector_config
+
+    train(detector_config(tiny_bop[0], tmp_path / "det", "data=linemod_frames", "data.objects=null",
+                          "data.val_split=test"))
+    detector = tmp_path / "det" / "run" / "checkpoints" / "last.ckpt"
+    result = evaluate(eval_config(f"pose_ckpt={linemod_ckpt}", f"data.root={tiny_bop[0]}", f"out={tmp_path / 'o'}",
+                                  "boxes=detector", f"detector_ckpt={detector}", "draw_frames=1"))
+    assert result.timing["stages_ms"]["detect"]["mean"] > 0 and result.timing["frames"] == 3
+    estimates = read_results(tmp_path / "o" / "results.csv")
+    assert {e.obj_id for e in estimates} <= {1, 10} and {(e.scene_id, e.im_id) for e in estimates} <= {
+        (s, i) for s, i, _ in TARGETS}
+    assert result.metrics["num_targets"] == {"obj_000001": 2, "obj_000010": 2}
+    assert result.metrics["num_estimates"] == len(estimates)
