@@ -129,3 +129,24 @@ def test_sigterm_to_fsnet_train_stops_promptly_with_a_checkpoint_and_the_run_res
     assert "IoU mode exact" in done.stdout
     final = torch.load(ck / "last.ckpt", weights_only=True)
     assert final["global_step"] == 3 * (epoch + 2) > step
+
+
+def test_sigterm_while_fsnet_train_generates_its_data_leaves_it_resumable(tmp_path):
+    import json
+
+    root = tmp_path / "generated"
+    items = ("train_frames=400", "test_frames=10", "frames_per_scene=10", "camera.width=160", "camera.height=120",
+             "workers=1", "models.train_per_category=1", "models.test_per_category=1")
+    synth = "data.generate.overrides=[" + ",".join(f"'{item}'" for item in items) + "]"
+    command = str(Path(sys.executable).parent / "fsnet-train")
+    proc = subprocess.Popen([command, f"data.root={root}", synth, "model=fsnet_tiny", f"paths.log_dir={tmp_path}"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(root.glob("Real/train/*/*_label.pkl")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert f"while generating data.root={root}" in err and "run the same command again" in err
+    assert "Traceback" not in err
+    assert json.loads((root / "dataset_card.json").read_text())["complete"] is False  # ensure_data resumes it

@@ -20,7 +20,6 @@ import os
 # anything else) on the same cores a training step becomes ~10x slower; passive waiting costs ~5 % when idle.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -41,12 +40,13 @@ def dataset_markers() -> tuple[str, ...]:
 
 def dataset_card(root: Path) -> dict[str, Any] | None:
     """The folder's dataset card (written by fsnet-synth), or None; an unreadable one is the reader's to report."""
-    from fsnet.formats.nocs.layout import DATASET_CARD
+    from fsnet.formats.dataset_card import read_dataset_card
 
     try:
-        return json.loads((root / DATASET_CARD).read_text())
+        card = read_dataset_card(root)
     except (OSError, ValueError):
         return None
+    return card if isinstance(card, dict) else None
 
 
 def ensure_data(cfg: DictConfig) -> None:
@@ -216,11 +216,16 @@ def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
 def main(cfg: DictConfig) -> float | None:
     """Returns the best monitored validation value, which Hydra sweepers (e.g. Optuna) optimise."""
     from fsnet.callbacks.signal_stop import StoppedBySignal
+    from fsnet.synth.stop import GenerationStopped
 
     try:
         return train(cfg)["monitored"]
     except StoppedBySignal as stop:  # SIGTERM / SIGINT: a checkpoint is written, the test skipped
         print(f"fsnet-train: {stop}", file=sys.stderr)
+        sys.exit(stop.exit_status)
+    except GenerationStopped as stop:  # while generating data.root: the same command resumes the generation
+        print(f"fsnet-train: stopped on {stop.signal_name} while generating data.root={stop.root} ({stop.done} of "
+              f"{stop.total} frames); run the same command again to complete it", file=sys.stderr)
         sys.exit(stop.exit_status)
 
 
