@@ -167,3 +167,13 @@ def test_the_installed_command_runs_as_a_hydra_app(pose_ckpt, tiny_root, tmp_pat
                           text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "run" / "metrics.json").is_file() and "test split, ground-truth boxes" in proc.stdout
+
+
+def test_a_bad_checkpoint_ends_in_one_line_naming_the_file(tiny_root, tmp_path):
+    bad = tmp_path / "broken.ckpt"
+    bad.write_bytes(b"not a checkpoint")
+    proc = subprocess.run([sys.executable, "-m", "fsnet.cli.eval", f"pose_ckpt={bad}", f"data.root={tiny_root}",
+                           f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"fsnet-eval: error: {bad}: not a readable checkpoint")
+    assert "Traceback" not in proc.stderr

@@ -85,7 +85,12 @@ def evaluate(cfg: DictConfig):
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    evaluate(cfg)
+    """Bad arguments, checkpoints and data files end in one line naming the problem (exit status 2)."""
+    try:
+        evaluate(cfg)
+    except (ValueError, FileNotFoundError) as err:  # CheckpointError and the readers' errors included
+        print(f"fsnet-eval: error: {err}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":
