@@ -1,0 +1,7 @@
+- +experiment=linemod
+- model=fsnet_cpu_large
+- +schedule=linemod_cpu
+- trainer.max_epochs=7
+- model.scheduler.step_size=3
+- train=false
+- ckpt_path=/work/runs/logs/linemod_cpu/checkpoints/epoch_006.ckpt

@@ -1,0 +1,5 @@
+- +experiment=linemod
+- model=fsnet_cpu_large
+- +schedule=linemod_cpu
+- trainer.max_epochs=7
+- model.scheduler.step_size=3
