@@ -89,8 +89,8 @@ class LinemodDataModule(NocsDataModule):
         return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
                                         STAGE_SETS.get(stage, STAGE_SETS[None]))
 
-    def _dataset(self, split: str, frames: list[BopImage], cfg: PointConfig, train: bool,
-                 detections: bool = False) -> BopObjectDataset:
+    def build_dataset(self, split: str, frames: list[BopImage], cfg: PointConfig, train: bool,
+                      detections: bool = False) -> BopObjectDataset:
         dets = load_detections(self.detections_path, self.classes.ids) if detections else None
         return BopObjectDataset(frames, self.classes, replace(cfg, class_names=self.classes.names), train=train,
                                 instances=self.splits.instances(frames), detections=dets, seed=self.seed,

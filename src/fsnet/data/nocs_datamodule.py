@@ -159,8 +159,9 @@ class NocsDataModule(L.LightningDataModule):
         return split_frame_lists(self.layout, self.val_split, self.val_frames, self.train_fraction,
                                  self.subset_seed, STAGE_SETS.get(stage, STAGE_SETS[None]))
 
-    def _dataset(self, split: str, frames: list[NocsFrame], cfg: PointConfig, train: bool,
-                 detections: bool = False) -> NocsObjectDataset:
+    def build_dataset(self, split: str, frames: list[NocsFrame], cfg: PointConfig, train: bool,
+                      detections: bool = False) -> NocsObjectDataset:
+        """The object dataset of given frames of ``split`` (what ``setup`` builds each set with)."""
         dets = load_detections(self.detections_path) if detections else None
         return NocsObjectDataset(self.layout, split, frames, cfg, train=train, detections=dets,
                                  intrinsics=self.intrinsics, seed=self.seed, match_iou=self.match_iou,
@@ -170,11 +171,11 @@ class NocsDataModule(L.LightningDataModule):
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""
         frames = self.split_frames(stage)
         if stage in (None, "fit") and self.train_set is None:
-            self.train_set = self._dataset("train", frames["train"], self.train_cfg, train=True)
+            self.train_set = self.build_dataset("train", frames["train"], self.train_cfg, train=True)
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = self._dataset(self.val_split, frames["val"], self.val_cfg, train=False)
+            self.val_set = self.build_dataset(self.val_split, frames["val"], self.val_cfg, train=False)
         if stage in (None, "test", "predict") and self.test_set is None:
-            self.test_set = self._dataset("test", frames["test"], self.test_cfg, train=False,
+            self.test_set = self.build_dataset("test", frames["test"], self.test_cfg, train=False,
                                           detections=self.test_boxes == "detections")
 
     # --------------------------------------------------------------------------------------- loaders

@@ -11,7 +11,6 @@ ground-truth index; depth is the PNG times ``depth_scale`` (millimetres), the in
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from fsnet.data.components.frame_cache import FrameCache
 from fsnet.data.components.nocs_objects import (
     ObjectQuery,
     evaluation_generator,
@@ -61,10 +61,7 @@ class BopObjectDataset(Dataset):
         self.cfg = PointConfig.from_mapping(points, class_names=classes.names)
         self.train = bool(train)
         self.seed = int(seed)
-        if cache_frames < 0:
-            raise ValueError(f"cache_frames: expected >= 0, got {cache_frames}")
-        self.cache_frames = int(cache_frames)
-        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._images = FrameCache(cache_frames, self._load_images)
         known = set(classes.ids)
         if instances is None:
             instances = [[g.index for g in image.gts if g.obj_id in known and g.box is not None]
@@ -138,18 +135,9 @@ class BopObjectDataset(Dataset):
                 "T": np.array([g.t * BOP_UNIT_M for _, g in rows], dtype=np.float64).reshape(-1, 3)}
 
     # ------------------------------------------------------------------------------------------ items
-    def _images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
-        cached = self._cache.get(frame_index)
-        if cached is not None:
-            self._cache.move_to_end(frame_index)
-            return cached
+    def _load_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         image = self.frames[frame_index]
-        images = (image.load_depth(), image.load_instance_mask())
-        if self.cache_frames:
-            self._cache[frame_index] = images
-            while len(self._cache) > self.cache_frames:
-                self._cache.popitem(last=False)
-        return images
+        return image.load_depth(), image.load_instance_mask()
 
     def items_of_frame(self, frame_index: int) -> np.ndarray:
         """(k,) int64 indices of an image's items, in slot order (target order, or detections in file order)."""

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import random
-from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from torch.utils.data import Dataset, Sampler
 
 from fsnet.constants import DEPTH_UNIT_M
 from fsnet.data.components.augment import AugmentConfig, augment_batch
+from fsnet.data.components.frame_cache import FrameCache
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.points import ObjectTarget, PointConfig, box_iou_2d, make_object_sample
 from fsnet.formats.detections import Detection
@@ -239,10 +239,7 @@ class NocsObjectDataset(Dataset):
         self.cfg = PointConfig.from_mapping(points)
         self.train = bool(train)
         self.seed = int(seed)
-        if cache_frames < 0:
-            raise ValueError(f"cache_frames: expected >= 0, got {cache_frames}")
-        self.cache_frames = int(cache_frames)
-        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._images = FrameCache(cache_frames, self._load_images)
         self.K = resolve_intrinsics(self.layout, intrinsics)
         self._gt = [self._frame_gt(frame) for frame in self.frames]
         self.detections = list(detections) if detections is not None else None
@@ -301,18 +298,9 @@ class NocsObjectDataset(Dataset):
                 "handle_visibility": gt["handle_visibility"].copy()}
 
     # ------------------------------------------------------------------------------------------ items
-    def _images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
-        cached = self._cache.get(frame_index)
-        if cached is not None:
-            self._cache.move_to_end(frame_index)
-            return cached
+    def _load_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         frame = self.frames[frame_index]
-        images = (frame.load_depth(), frame.load_mask())
-        if self.cache_frames:
-            self._cache[frame_index] = images
-            while len(self._cache) > self.cache_frames:
-                self._cache.popitem(last=False)
-        return images
+        return frame.load_depth(), frame.load_mask()
 
     def items_of_frame(self, frame_index: int) -> np.ndarray:
         """(k,) int64 indices of the frame's items, in slot order (ground-truth rows or file order)."""
