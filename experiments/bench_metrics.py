@@ -10,14 +10,18 @@ image. The last line is the headline figure: seconds for 2750 images in the defa
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from fsnet.metrics.nocs_map import NocsPoseMAP
 from fsnet.metrics.nocs_reference import evaluate_reference
-from fsnet.metrics.random_results import random_nocs_results, split_result
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the random result sets the tests use
+from random_results import random_nocs_results, split_result  # noqa: E402
 
 
 def run_metric(images, mode: str) -> tuple[float, dict]:

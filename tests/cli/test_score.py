@@ -13,7 +13,7 @@ import pytest
 
 from fsnet.cli.score import main
 from fsnet.metrics.nocs_reference import evaluate_reference
-from fsnet.metrics.random_results import random_nocs_results
+from random_results import random_nocs_results
 
 
 def _write_pickles(folder, images):

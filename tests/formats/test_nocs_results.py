@@ -59,7 +59,7 @@ def test_written_results_score_as_the_poses_they_were_made_from(tmp_path):
         write_result_file,
     )
     from fsnet.metrics.metrics_document import metrics_document, score_images
-    from fsnet.metrics.random_results import random_nocs_results
+    from random_results import random_nocs_results
 
     images = random_nocs_results(8, seed=3)
     plain = []  # the same poses as [R | t] with metric sizes: the other convention

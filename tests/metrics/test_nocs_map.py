@@ -8,7 +8,7 @@ import torch
 
 from fsnet.metrics.nocs_map import NocsPoseMAP, headline
 from fsnet.metrics.nocs_reference import evaluate_reference
-from fsnet.metrics.random_results import random_nocs_results, split_result
+from random_results import random_nocs_results, split_result
 
 
 def _evaluate(images, iou_mode="nocs_legacy"):

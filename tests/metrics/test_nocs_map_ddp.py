@@ -10,7 +10,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from fsnet.metrics.nocs_map import NocsPoseMAP
-from fsnet.metrics.random_results import random_nocs_results, split_result
+from random_results import random_nocs_results, split_result
 
 
 def _worker(rank: int, world: int, init_file: str, out_dir: str) -> None:

@@ -280,3 +280,25 @@ def test_testing_needs_a_checkpoint_and_a_bad_one_stops_before_anything_is_built
         with pytest.raises(CheckpointError, match="broken.ckpt: not a readable checkpoint"):
             train(make_cfg(*extra, f"ckpt_path={broken}"))
     assert not built and not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("content", [b"\x00 truncated", b"PK\x03\x04 not really a zip"])
+def test_a_corrupted_checkpoint_ends_fsnet_train_in_one_line_naming_it(tiny_root, tmp_path, content):
+    bad = tmp_path / "corrupted.ckpt"
+    bad.write_bytes(content)
+    proc = subprocess.run([str(Path(sys.executable).parent / "fsnet-train"), f"data.root={tiny_root}", "train=false",
+                           f"ckpt_path={bad}", f"paths.log_dir={tmp_path / 'logs'}"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"fsnet-train: error: {bad}: not a readable checkpoint")
+    assert "Traceback" not in proc.stderr and "weights_only=False" not in proc.stderr
+
+
+def test_a_missing_dataset_ends_fsnet_train_in_one_line_naming_the_path(tmp_path):
+    typo = tmp_path / "NOCS_typo"
+    proc = subprocess.run([str(Path(sys.executable).parent / "fsnet-train"), "data=nocs", f"data.root={typo}",
+                           f"paths.log_dir={tmp_path / 'logs'}"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"fsnet-train: error: data.root={typo}: no dataset there")
+    assert not typo.exists()

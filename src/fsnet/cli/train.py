@@ -214,12 +214,18 @@ def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
-    """Returns the best monitored validation value, which Hydra sweepers (e.g. Optuna) optimise."""
+    """Returns the best monitored validation value, which Hydra sweepers (e.g. Optuna) optimise. A bad
+    checkpoint or data folder ends in one line naming it (exit status 2)."""
     from fsnet.callbacks.signal_stop import StoppedBySignal
+    from fsnet.formats.nocs.layout import IncompleteDatasetError
+    from fsnet.inference.checkpoint import CheckpointError
     from fsnet.synth.stop import GenerationStopped
 
     try:
         return train(cfg)["monitored"]
+    except (CheckpointError, IncompleteDatasetError, FileNotFoundError, FileExistsError) as err:
+        print(f"fsnet-train: error: {err}", file=sys.stderr)
+        sys.exit(2)
     except StoppedBySignal as stop:  # SIGTERM / SIGINT: a checkpoint is written, the test skipped
         print(f"fsnet-train: {stop}", file=sys.stderr)
         sys.exit(stop.exit_status)

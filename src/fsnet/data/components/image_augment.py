@@ -21,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from fsnet.data.components.letterbox import _check_hw, letterbox_affine, to_homogeneous
+from fsnet.data.components.letterbox import check_hw, letterbox_affine, to_homogeneous
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def random_affine(orig_hw: Sequence[int], target_hw: Sequence[int], cfg: ImageAu
     Returns:
         (2, 3) float64 affine in continuous pixel coordinates.
     """
-    th, tw = _check_hw(target_hw, "target_hw")
+    th, tw = check_hw(target_hw, "target_hw")
     m = to_homogeneous(letterbox_affine(orig_hw, target_hw))
     cx, cy = tw / 2.0, th / 2.0
     if rng.random() < cfg.flip:
@@ -152,12 +152,12 @@ def mosaic_affines(orig_hws: Sequence[Sequence[int]], target_hw: Sequence[int], 
     """
     if len(orig_hws) != 4:
         raise ValueError(f"mosaic: expected 4 frame sizes, got {len(orig_hws)}")
-    th, tw = _check_hw(target_hw, "target_hw")
+    th, tw = check_hw(target_hw, "target_hw")
     jx, jy = rng.uniform(0.25, 0.75, size=2) * (tw, th)
     z = float(rng.uniform(*cfg.scale))
     affines = []
     for q, hw in enumerate(orig_hws):
-        h, w = _check_hw(hw, "orig_hw")
+        h, w = check_hw(hw, "orig_hw")
         s = z * min(th / h, tw / w)
         sw, sh = s * w, s * h
         flip = rng.random() < cfg.flip
@@ -223,7 +223,7 @@ def clip_boxes(boxes: np.ndarray, labels: np.ndarray, target_hw: Sequence[int], 
     Returns:
         (K, 4) float64 clipped boxes and (K,) labels of the kept boxes, in input order.
     """
-    th, tw = _check_hw(target_hw, "target_hw")
+    th, tw = check_hw(target_hw, "target_hw")
     boxes = np.asarray(boxes, dtype=np.float64)
     labels = np.asarray(labels)
     if boxes.ndim != 2 or boxes.shape[1] != 4:

@@ -23,7 +23,8 @@ FILL_VALUE: int = 114
 """Grey value of the letterbox border (YOLOv5)."""
 
 
-def _check_hw(hw: Sequence[int], name: str) -> tuple[int, int]:
+def check_hw(hw: Sequence[int], name: str) -> tuple[int, int]:
+    """``(H, W)`` as positive ints; ValueError naming the argument ``name`` otherwise."""
     try:
         h, w = (int(v) for v in hw)
     except (TypeError, ValueError):
@@ -65,8 +66,8 @@ def letterbox_affine(orig_hw: Sequence[int], target_hw: Sequence[int]) -> np.nda
         (2, 3) float64 affine, original -> target continuous pixel coordinates:
         ``[[s, 0, pad_x], [0, s, pad_y]]``.
     """
-    h, w = _check_hw(orig_hw, "orig_hw")
-    th, tw = _check_hw(target_hw, "target_hw")
+    h, w = check_hw(orig_hw, "orig_hw")
+    th, tw = check_hw(target_hw, "target_hw")
     s = min(th / h, tw / w)
     new_w, new_h = round(w * s), round(h * s)
     pad_x, pad_y = (tw - new_w) // 2, (th - new_h) // 2
@@ -89,7 +90,7 @@ def warp_image(image: np.ndarray, affine: np.ndarray, target_hw: Sequence[int],
     image = np.asarray(image)
     if image.ndim not in (2, 3) or image.shape[0] < 1 or image.shape[1] < 1:
         raise ValueError(f"image: expected an (H, W) or (H, W, C) array, got shape {image.shape}")
-    th, tw = _check_hw(target_hw, "target_hw")
+    th, tw = check_hw(target_hw, "target_hw")
     a = _check_affine(affine)
     # Continuous u = pixel index + 0.5 on both sides: i' = A (i + 0.5) + t - 0.5.
     m = a.copy()
@@ -163,7 +164,7 @@ def boxes_to_original(boxes: np.ndarray, affine: np.ndarray, orig_hw: Sequence[i
     Returns:
         (N, 4) float64 xyxy original pixels inside ``[0, W] x [0, H]``.
     """
-    h, w = _check_hw(orig_hw, "orig_hw")
+    h, w = check_hw(orig_hw, "orig_hw")
     out = transform_boxes(boxes, invert_affine(affine))
     out[:, 0::2] = out[:, 0::2].clip(0.0, w)
     out[:, 1::2] = out[:, 1::2].clip(0.0, h)
@@ -188,7 +189,7 @@ def boxes_to_original_torch(boxes: torch.Tensor, affine: torch.Tensor, orig_hw: 
         raise ValueError(f"affine: expected a (2, 3) tensor, got {getattr(affine, 'shape', type(affine))}")
     if isinstance(orig_hw, torch.Tensor):
         orig_hw = orig_hw.tolist()
-    h, w = _check_hw(orig_hw, "orig_hw")
+    h, w = check_hw(orig_hw, "orig_hw")
     work = torch.float32 if boxes.device.type == "mps" else torch.float64
     a = affine.to(device=boxes.device, dtype=work)
     p, q, r, s = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
@@ -206,6 +207,6 @@ def boxes_to_original_torch(boxes: torch.Tensor, affine: torch.Tensor, orig_hw: 
 
 
 __all__ = [
-    "FILL_VALUE", "boxes_to_original", "boxes_to_original_torch", "input_tensor", "invert_affine",
+    "FILL_VALUE", "boxes_to_original", "boxes_to_original_torch", "check_hw", "input_tensor", "invert_affine",
     "letterbox_affine", "letterbox_input", "to_homogeneous", "transform_boxes", "warp_image",
 ]
