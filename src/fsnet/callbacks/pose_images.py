@@ -53,10 +53,11 @@ class PoseImageLogger(L.Callback):
 
     @staticmethod
     def box_panel(vis: dict, dataset) -> np.ndarray:
-        """(H, W, 3) uint8: one crop per object, true and predicted boxes drawn."""
-        K = torch.as_tensor(dataset.K, dtype=torch.float64)
+        """(H, W, 3) uint8: one crop per object, true and predicted boxes drawn (each frame with its own camera:
+        BOP images may differ)."""
         tiles = []
         for i, f in enumerate(vis["frame_index"].tolist()):
+            K = dataset.frame_camera(f)[0].to(torch.float64)
             image = np.ascontiguousarray(dataset.frames[f].load_color())
             for pose, colour in ((vis["gt"], TRUE_COLOUR), (vis["pred"], PRED_COLOUR)):
                 rt = make_rt(pose["R"][i].double(), pose["T"][i].double())
