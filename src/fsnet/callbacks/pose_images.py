@@ -27,6 +27,17 @@ def picture_writer(trainer: L.Trainer, pl_module: L.LightningModule, every_n_epo
     return None
 
 
+def first_objects(vis: dict, k: int) -> dict:
+    """The first ``k`` objects of a kept validation batch (tensors and dicts of tensors sliced, the rest kept)."""
+    def cut(value):
+        if isinstance(value, torch.Tensor):
+            return value[:k]
+        if isinstance(value, dict):
+            return {key: cut(v) for key, v in value.items()}
+        return value
+    return {key: cut(value) for key, value in vis.items()}
+
+
 class PoseImageLogger(L.Callback):
     """After each validation epoch, logs the first validation batch's objects to TensorBoard.
 
@@ -35,10 +46,12 @@ class PoseImageLogger(L.Callback):
 
     Args:
         every_n_epochs: log every n-th validation epoch.
+        num_objects: how many objects of the first validation batch are drawn.
     """
 
-    def __init__(self, every_n_epochs: int = 1) -> None:
+    def __init__(self, every_n_epochs: int = 1, num_objects: int = 8) -> None:
         self.every_n_epochs = max(1, int(every_n_epochs))
+        self.num_objects = max(1, int(num_objects))
 
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -46,6 +59,7 @@ class PoseImageLogger(L.Callback):
         if target is None:
             return
         writer, vis = target
+        vis = first_objects(vis, self.num_objects)
         dataset = trainer.datamodule.val_set
         step = trainer.global_step
         writer.add_image("val/boxes", self.box_panel(vis, dataset), step, dataformats="HWC")

@@ -42,11 +42,10 @@ class FSNetModule(L.LightningModule):
         rotation_method: ``svd`` or ``orthogonal``: rotation from the two vectors at inference.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
             (the predicted segmentation in evaluation).
-        vis_objects: how many objects of the first validation batch the image callback draws.
     """
 
     def __init__(self, net: nn.Module, loss: FSNetLoss, optimizer: Callable, scheduler: Callable | None = None,
-                 rotation_method: str = "svd", heads_on_gt_mask: bool = True, vis_objects: int = 8) -> None:
+                 rotation_method: str = "svd", heads_on_gt_mask: bool = True) -> None:
         super().__init__()
         # Plain values only: checkpoints must load with torch.load(weights_only=True).
         self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
@@ -72,6 +71,8 @@ class FSNetModule(L.LightningModule):
         self.last_num_frames: dict[str, int] = {}
         self.classes = ObjectClasses.nocs()
         self.evaluation = "nocs_map"
+        self.test_boxes = "gt"
+        """Where the test's 2D boxes come from (the DataModule's ``test_boxes``): ``gt`` or ``detections``."""
         self.add_evaluation: nn.ModuleDict | None = None
 
     def setup(self, stage: str) -> None:
@@ -85,6 +86,7 @@ class FSNetModule(L.LightningModule):
                              f"{len(self.classes)} ({list(self.classes.names)}): set model.net.num_categories "
                              "(fsnet-train sets it from the data)")
         self.evaluation = getattr(datamodule, "evaluation", "nocs_map")
+        self.test_boxes = getattr(datamodule, "test_boxes", "gt")
         if self.evaluation not in EVALUATIONS:
             raise ValueError(f"evaluation: expected one of {EVALUATIONS}, got {self.evaluation!r}")
         if self.evaluation == "add" and self.add_evaluation is None:
@@ -157,15 +159,14 @@ class FSNetModule(L.LightningModule):
 
     def _keep_for_pictures(self, batch: Mapping[str, Any], batch_idx: int, stage: str,
                            outputs: Mapping[str, torch.Tensor], pose: Mapping[str, torch.Tensor]) -> None:
-        if stage == "val" and batch_idx == 0:
-            k = self.hparams.vis_objects
+        if stage == "val" and batch_idx == 0:  # the picture callback draws as many of them as it is set to
             self.vis_batch = {
-                "frame_index": batch["frame_index"][:k].cpu(), "points": batch["points"][:k].cpu(),
-                "labels": batch["labels"][:k].cpu(), "recon": outputs["recon"][:k].detach().cpu(),
-                "recon_target": batch["recon_target"][:k].cpu(),
-                "pred": {key: v[:k].cpu() for key, v in pose.items()},
-                "gt": {"R": batch["R"][:k].cpu(), "T": batch["T"][:k].cpu(), "size": batch["size"][:k].cpu()},
-                "category": batch["category"][:k].cpu(), "class_names": self.classes.names,
+                "frame_index": batch["frame_index"].cpu(), "points": batch["points"].cpu(),
+                "labels": batch["labels"].cpu(), "recon": outputs["recon"].detach().cpu(),
+                "recon_target": batch["recon_target"].cpu(),
+                "pred": {key: v.detach().cpu() for key, v in pose.items()},
+                "gt": {"R": batch["R"].cpu(), "T": batch["T"].cpu(), "size": batch["size"].cpu()},
+                "category": batch["category"].cpu(), "class_names": self.classes.names,
             }
 
     def _eval_epoch_end(self, stage: str) -> dict[str, dict[str, dict[str, float]]]:
@@ -233,8 +234,7 @@ class FSNetModule(L.LightningModule):
         results = self.last_results.get(stage)
         if not results:
             return f"(no {stage} results)"
-        boxes = "ground-truth" if stage != "test" or getattr(getattr(self.trainer, "datamodule", None),
-                                                                "test_boxes", "gt") == "gt" else "detector"
+        boxes = "ground-truth" if stage != "test" or self.test_boxes == "gt" else "detector"
         if self.evaluation == "add":
             return f"{stage} split, {boxes} boxes, ADD(-S) (percent)\n{format_add_table(results)}"
         return format_tables(results, stage, boxes)

@@ -27,3 +27,4 @@ signal_stop:                   # SIGTERM / SIGINT: last_checkpoint's file at the
 pose_images:
   _target_: fsnet.callbacks.PoseImageLogger
   every_n_epochs: 1
+  num_objects: 8               # objects of the first validation batch drawn

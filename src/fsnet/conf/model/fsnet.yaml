@@ -4,7 +4,6 @@ _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
 heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points (false: on the
                             # predicted mask, as at test time; the CPU schedules do that)
-vis_objects: 8
 
 net:
   _target_: fsnet.models.components.fsnet_net.FSNet

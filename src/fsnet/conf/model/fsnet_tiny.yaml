@@ -3,7 +3,6 @@ defaults:
   - fsnet
   - _self_
 
-vis_objects: 4
 net:
   encoder_widths: [16, 16, 32, 32, 64]
   seg_widths: [64, 64]
