@@ -49,11 +49,13 @@ class DetectionImageLogger(L.Callback):
     Args:
         every_n_epochs: log every n-th validation epoch.
         min_score: predictions below this score are not drawn.
+        num_images: how many images of the first validation batch are drawn.
     """
 
-    def __init__(self, every_n_epochs: int = 1, min_score: float = 0.25) -> None:
+    def __init__(self, every_n_epochs: int = 1, min_score: float = 0.25, num_images: int = 4) -> None:
         self.every_n_epochs = max(1, int(every_n_epochs))
         self.min_score = float(min_score)
+        self.num_images = max(1, int(num_images))
 
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -63,7 +65,8 @@ class DetectionImageLogger(L.Callback):
         writer, vis = target
         pictures = [draw_detections(image, pred["input_boxes"], pred["labels"], pred["scores"], gt[:, 1:],
                                     self.min_score)
-                    for image, pred, gt in zip(vis["images"], vis["pred"], vis["gt"], strict=False)]
+                    for image, pred, gt in zip(vis["images"][:self.num_images], vis["pred"], vis["gt"],
+                                               strict=False)]
         if pictures:
             writer.add_image("val/detections", np.concatenate(pictures, axis=1), trainer.global_step,
                              dataformats="HWC")

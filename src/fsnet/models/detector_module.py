@@ -50,7 +50,6 @@ class DetectorModule(L.LightningModule):
         init_biases: prior-probability initialisation of the output biases at the start of fitting.
         conf_threshold, iou_threshold, max_detections, pre_nms_topk: post-processing
             (:func:`fsnet.models.components.yolo_postprocess.postprocess`).
-        vis_images: validation images kept for the TensorBoard callback.
         detections_file: where the test writes its detections JSON (None: ``detections_test.json`` in the
             trainer's ``default_root_dir``).
         detections_min_score: detections below this score stay out of that file (the mAP sees them all;
@@ -60,7 +59,7 @@ class DetectorModule(L.LightningModule):
     def __init__(self, net: nn.Module, loss: YoloLoss, optimizer: Callable, scheduler: Callable | None = None,
                  darknet_weights: str | None = None, anchors_from_data: bool = False, init_biases: bool = True,
                  conf_threshold: float = 0.001, iou_threshold: float = 0.6, max_detections: int = 100,
-                 pre_nms_topk: int = 3000, vis_images: int = 4, detections_file: str | None = None,
+                 pre_nms_topk: int = 3000, detections_file: str | None = None,
                  detections_min_score: float = 0.1) -> None:
         super().__init__()
         self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
@@ -153,14 +152,12 @@ class DetectorModule(L.LightningModule):
         self.metrics[stage].update([{k: p[k] for k in ("boxes", "scores", "labels")} for p in preds], targets)
         if stage == "test":
             self._detections.extend(self.handover(batch, preds))
-        if stage == "val" and batch_idx == 0:
-            k = self.hparams.vis_images
+        if stage == "val" and batch_idx == 0:  # the picture callback draws as many of them as it is set to
             targets_in = batch["targets"].detach().cpu()
             self.vis_batch = {
-                "images": batch["images"][:k].detach().cpu(),
-                "pred": [{key: p[key].detach().cpu() for key in ("input_boxes", "scores", "labels")}
-                         for p in preds[:k]],
-                "gt": [targets_in[targets_in[:, 0] == i, 1:] for i in range(min(k, len(preds)))],
+                "images": batch["images"].detach().cpu(),
+                "pred": [{key: p[key].detach().cpu() for key in ("input_boxes", "scores", "labels")} for p in preds],
+                "gt": [targets_in[targets_in[:, 0] == i, 1:] for i in range(len(preds))],
             }
 
     def handover(self, batch: Mapping[str, Any], preds: list[dict[str, torch.Tensor]]) -> list[Detection]:

@@ -11,3 +11,4 @@ detection_images:
   _target_: fsnet.callbacks.DetectionImageLogger
   every_n_epochs: 1
   min_score: 0.25
+  num_images: 4                # images of the first validation batch drawn

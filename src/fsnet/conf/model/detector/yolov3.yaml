@@ -8,7 +8,6 @@ conf_threshold: 0.001        # evaluation: keep every box above this score (mAP 
 iou_threshold: 0.6           # per-class NMS
 max_detections: 100
 pre_nms_topk: 3000
-vis_images: 4                # validation images drawn to TensorBoard by callbacks/detector
 detections_file: null        # the test's detections JSON (null: <run dir>/detections_test.json), the input of
                              # the pose network on detector boxes: data.test_boxes=detections data.detections=...
 detections_min_score: 0.1    # lower-scored boxes stay out of that file (the mAP counts them all)
