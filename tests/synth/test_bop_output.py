@@ -17,9 +17,10 @@ import trimesh
 from scipy.spatial import cKDTree
 from synth_tiny import tiny, tiny_bop
 
+from fsnet.formats.bop.layout import bbox_xywh
 from fsnet.formats.bop.models_info import max_pairwise_distance
 from fsnet.formats.bop.ply import write_ply
-from fsnet.formats.bop.writer import bbox_xywh, image_targets
+from fsnet.formats.bop.writer import image_targets
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameWorker, library_for
 from fsnet.synth.generate import generate_dataset

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fsnet.formats.bop.layout import bbox_xywh
 from fsnet.formats.bop.models_info import ModelInfo
 from fsnet.formats.bop.paths import (
     CAMERA_FILE,
@@ -45,7 +46,6 @@ from fsnet.formats.bop.paths import (
 )
 from fsnet.formats.bop.writer import (
     GroundTruthInfo,
-    bbox_xywh,
     camera_entry,
     depth_to_png_units,
     gt_entry,

@@ -11,12 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
+from fsnet.formats.bop.layout import NO_BOX, bbox_xywh
 from fsnet.formats.bop.models_info import ModelInfo, max_pairwise_distance
 from fsnet.formats.bop.paths import mask_path, model_name, model_path, scene_dir
 from fsnet.formats.bop.writer import (
-    NO_BOX,
     GroundTruthInfo,
-    bbox_xywh,
     camera_entry,
     depth_to_png_units,
     gt_entry,

@@ -13,12 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fsnet.formats.bop.layout import BopImage, BopLayout, BopScene
+from fsnet.formats.bop.layout import BopImage, BopLayout, BopScene, bbox_xywh
 from fsnet.formats.bop.models_info import ROTATION_TOL, ModelInfo
 from fsnet.formats.bop.paths import MODELS_DIR, MODELS_INFO_FILE, TEST_TARGETS_FILE
 from fsnet.formats.bop.ply import read_ply
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
-from fsnet.geometry.boxes import box_2d_from_mask
 
 DEFAULT_BBOX_TOL_PX = 1
 """How far (pixels) ``bbox_visib`` may lie from its mask's extent (BOP computes both from the same mask)."""
@@ -37,12 +36,6 @@ class ImageCheck:
 
     problems: list[str]
     instances: Counter = field(default_factory=Counter)
-
-
-def _mask_box_xywh(mask: np.ndarray) -> tuple[int, int, int, int]:
-    """BOP ``[x, y, w, h]`` (``w = x_max - x_min``) of a non-empty boolean mask."""
-    y1, x1, y2, x2 = box_2d_from_mask(mask)
-    return (x1, y1, x2 - 1 - x1, y2 - 1 - y1)
 
 
 def _rotation_off(R: np.ndarray) -> float:
@@ -119,7 +112,7 @@ def check_image(image: BopImage, models_info: dict[int, ModelInfo] | None,
         if n != gt.px_count_visib:
             problems.append(f"{path}: {n} visible pixels, but scene_gt_info says px_count_visib "
                             f"{gt.px_count_visib}")
-        extent = _mask_box_xywh(visible)
+        extent = bbox_xywh(visible)
         if gt.box is None:
             problems.append(f"{path}: {n} visible pixels, but scene_gt_info gives no bbox_visib "
                             f"({list(gt.bbox_visib)})")

@@ -84,6 +84,20 @@ def _by_image_id(data: Any, path: Path) -> dict[int, Any]:
     return dict(sorted(out.items()))
 
 
+NO_BOX: tuple[int, int, int, int] = (-1, -1, -1, -1)
+"""``bbox_obj`` / ``bbox_visib`` of an instance with no visible pixel."""
+
+
+def bbox_xywh(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> tuple[int, int, int, int]:
+    """BOP box ``[x, y, w, h]`` of a boolean (H, W) mask: ``w = x_max - x_min`` (bop_toolkit's
+    ``calc_2d_bbox`` over the pixel indices), shifted by ``offset`` = (x, y); :data:`NO_BOX` when empty."""
+    ys, xs = np.nonzero(np.asarray(mask))
+    if not len(xs):
+        return NO_BOX
+    x0, y0 = int(xs.min()) + int(offset[0]), int(ys.min()) + int(offset[1])
+    return (x0, y0, int(xs.max()) - int(xs.min()), int(ys.max()) - int(ys.min()))
+
+
 def bop_box_to_yxyx(box: tuple[int, int, int, int] | None) -> tuple[int, int, int, int] | None:
     """BOP ``[x, y, w, h]`` (``w = x_max - x_min``, pixel indices) -> ``[y1, x1, y2, x2]`` with exclusive ends;
     None for None or BOP's "not visible" box (``w`` or ``h`` negative)."""

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from fsnet.formats.bop.layout import NO_BOX, bbox_xywh
 from fsnet.formats.bop.models_info import ModelInfo, json_floats
 from fsnet.formats.bop.paths import (
     CAMERA_FILE,
@@ -46,8 +47,6 @@ from fsnet.utils.atomic import atomic_write_bytes, atomic_write_files
 
 MASK_INSIDE = 255
 """Mask value of the pixels of an instance (0 elsewhere)."""
-NO_BOX: tuple[int, int, int, int] = (-1, -1, -1, -1)
-"""``bbox_obj`` / ``bbox_visib`` of an instance with no visible pixel."""
 DEFAULT_MIN_VISIB_FRACT = 0.1
 """BOP19's estimation targets: instances with at least this visible fraction of their silhouette."""
 
@@ -89,16 +88,6 @@ def write_camera(root: str | Path, fx: float, fy: float, cx: float, cy: float, w
 
 
 # --------------------------------------------------------------------------------------------- images
-
-
-def bbox_xywh(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> tuple[int, int, int, int]:
-    """BOP box ``[x, y, w, h]`` of a boolean (H, W) mask: ``w = x_max - x_min`` (bop_toolkit's
-    ``calc_2d_bbox`` over the pixel indices), shifted by ``offset`` = (x, y); :data:`NO_BOX` when empty."""
-    ys, xs = np.nonzero(np.asarray(mask))
-    if not len(xs):
-        return NO_BOX
-    x0, y0 = int(xs.min()) + int(offset[0]), int(ys.min()) + int(offset[1])
-    return (x0, y0, int(xs.max()) - int(xs.min()), int(ys.max()) - int(ys.min()))
 
 
 def depth_to_png_units(depth_mm: np.ndarray, depth_scale: float) -> np.ndarray:
