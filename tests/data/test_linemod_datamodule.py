@@ -127,7 +127,7 @@ def test_a_bop_folder_with_only_the_test_split_serves_the_test_stage(tiny_bop_co
 
 def test_a_test_sample_is_drawn_from_the_evaluation_generator_of_its_image_and_slot(tiny_bop):
     """The generator PoseEstimator draws from too: fsnet-eval gets the test DataModule's samples."""
-    from fsnet.data.components.nocs_objects import evaluation_generator, object_item
+    from fsnet.data.components.object_items import evaluation_generator, object_item
 
     def sample_of_last_image(seed):
         dm = module(tiny_bop[0], seed=seed)

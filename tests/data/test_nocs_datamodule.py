@@ -336,7 +336,7 @@ def test_a_folder_with_only_the_test_split_serves_the_test_stage(tiny_copy):
 
 
 def test_an_evaluation_sample_depends_on_its_frame_and_slot_only(tiny_nocs):
-    from fsnet.data.components.nocs_objects import evaluation_generator, object_item
+    from fsnet.data.components.object_items import evaluation_generator, object_item
     from fsnet.data.components.points import PointConfig
     from fsnet.data.nocs_datamodule import TEST_POINT_DEFAULTS
 

@@ -2,7 +2,7 @@
 
 One frame goes through four stages (:data:`fsnet.inference.frame_poses.STAGES`): the 2D detector (skipped when
 boxes are given), the point extraction of every object (the test DataModule's code:
-:func:`fsnet.data.components.nocs_objects.object_item` with the checkpoint's test point settings and the same
+:func:`fsnet.data.components.object_items.object_item` with the checkpoint's test point settings and the same
 per-object generator), the shape network on all objects of the frame as ONE batch, and the post-processing
 (:meth:`fsnet.models.fsnet_module.FSNetModule.poses`). The networks run in eval mode under
 ``torch.inference_mode()``, by default as their ``fused_for_inference()`` copies (BatchNorm folded; same outputs
@@ -28,8 +28,9 @@ import torch
 
 from fsnet.constants import DEPTH_UNIT_M
 from fsnet.data.components.letterbox import letterbox_input
-from fsnet.data.components.nocs_objects import ObjectQuery, collate_samples, evaluation_generator, object_item
+from fsnet.data.components.nocs_objects import collate_samples
 from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.object_items import ObjectQuery, evaluation_generator, object_item
 from fsnet.data.components.points import PointConfig
 from fsnet.formats.detections import detections_from_prediction
 from fsnet.geometry.camera import Camera

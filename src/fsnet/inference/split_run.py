@@ -5,7 +5,7 @@ The split is a per-object test dataset (:class:`fsnet.data.components.nocs_objec
 :class:`fsnet.data.components.bop_objects.BopObjectDataset`); :class:`EvalDataset` names what the loop reads
 of it. With ground-truth boxes or a detections file the objects are the dataset's items of each image, in slot
 order, so :meth:`PoseEstimator.estimate_objects` draws each sample from the generator the dataset draws it from
-(:func:`fsnet.data.components.nocs_objects.evaluation_generator`); with the detector they are its boxes.
+(:func:`fsnet.data.components.object_items.evaluation_generator`); with the detector they are its boxes.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from fsnet.data.components.nocs_objects import ObjectQuery
+from fsnet.data.components.object_items import ObjectQuery
 from fsnet.formats.images import encode_png
 from fsnet.inference.frame_poses import STAGES, FramePoses
 from fsnet.inference.pose_estimator import BATCH_POLICY, PoseEstimator

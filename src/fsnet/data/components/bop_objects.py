@@ -12,27 +12,20 @@ ground-truth index; depth is the PNG times ``depth_scale`` (millimetres), the in
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
 from fsnet.data.components.frame_cache import FrameCache
-from fsnet.data.components.nocs_objects import (
-    ObjectQuery,
-    evaluation_generator,
-    frame_slots,
-    match_detections,
-    object_item,
-)
+from fsnet.data.components.nocs_objects import match_detections
 from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.data.components.object_items import ObjectItemDataset, ObjectQuery, frame_slots
 from fsnet.data.components.points import ObjectTarget, PointConfig
 from fsnet.formats.bop import BOP_UNIT_M, BopGroundTruth, BopImage
 from fsnet.formats.detections import Detection
 
 
-class BopObjectDataset(Dataset):
+class BopObjectDataset(ObjectItemDataset):
     """Per-object point samples over BOP images.
 
     Args:
@@ -40,7 +33,7 @@ class BopObjectDataset(Dataset):
         classes: the dataset's classes (instances of other objects are left out).
         points: the stage's :class:`PointConfig` (or a mapping of its fields).
         train: training mode (jittered boxes, torch's global generator); otherwise each item draws from its
-            own generator (:func:`fsnet.data.components.nocs_objects.evaluation_generator` of ``(seed, image
+            own generator (:func:`fsnet.data.components.object_items.evaluation_generator` of ``(seed, image
             index, slot in the image)``), as :class:`fsnet.inference.PoseEstimator` does.
         instances: per image the ground-truth indices to use (default: every instance of the classes with a
             visible pixel); the evaluation's targets are these.
@@ -94,17 +87,9 @@ class BopObjectDataset(Dataset):
 
     # ------------------------------------------------------------------------------------------ index
     @property
-    def item_frames(self) -> np.ndarray:
-        """(len,) int64 image index of every item."""
-        return self._item_frame.copy()
-
-    @property
     def K(self) -> torch.Tensor:
         """(3, 3) float64 intrinsics of the first image (the pictures' camera; every image has its own)."""
         return torch.as_tensor(self.frames[0].K)
-
-    def __len__(self) -> int:
-        return int(self._item_frame.shape[0])
 
     def _target(self, f: int, gt: BopGroundTruth) -> ObjectTarget:
         c = self.classes.index_of(gt.obj_id)
@@ -139,15 +124,6 @@ class BopObjectDataset(Dataset):
         image = self.frames[frame_index]
         return image.load_depth(), image.load_instance_mask()
 
-    def items_of_frame(self, frame_index: int) -> np.ndarray:
-        """(k,) int64 indices of an image's items, in slot order (target order, or detections in file order)."""
-        items = np.flatnonzero(self._item_frame == frame_index)
-        return items[np.argsort(self._item_slot[items], kind="stable")]
-
-    def frame_images(self, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(depth (H, W) uint16 PNG units, instance mask (H, W) uint8)`` of an image (through the cache)."""
-        return self._images(frame_index)
-
     def frame_camera(self, frame_index: int) -> tuple[torch.Tensor, float]:
         """``(K (3, 3) float64 intrinsics, metres per depth PNG unit)`` of an image (its ``cam_K`` and
         ``depth_scale``)."""
@@ -163,19 +139,3 @@ class BopObjectDataset(Dataset):
             return ObjectQuery(gt.box, gt.obj_id, 1.0, None, target)
         det = self.detections[index]
         return ObjectQuery(det.box, det.class_id, det.score, det.centre, target)
-
-    def _generator(self, index: int) -> torch.Generator | None:
-        if self.train:
-            return None
-        return evaluation_generator(self.seed, int(self._item_frame[index]), int(self._item_slot[index]))
-
-    def __getitem__(self, index: int) -> dict[str, Any] | None:
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} objects")
-        index = index % len(self)
-        f = int(self._item_frame[index])
-        depth, mask = self._images(f)
-        K, depth_scale = self.frame_camera(f)
-        return object_item(depth, mask, K, self.object_query(index), self.cfg, f, self.frames[f].name,
-                           self.frame_targets(f), jitter=self.train, generator=self._generator(index),
-                           depth_scale=depth_scale, classes=self.classes)
