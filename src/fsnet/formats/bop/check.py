@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fsnet.formats.bop.layout import BopImage, BopLayout, BopScene, bbox_xywh
-from fsnet.formats.bop.models_info import ROTATION_TOL, ModelInfo
+from fsnet.formats.bop.models_info import ROTATION_TOL, ModelInfo, rotation_deviation
 from fsnet.formats.bop.paths import MODELS_DIR, MODELS_INFO_FILE, TEST_TARGETS_FILE
 from fsnet.formats.bop.ply import read_ply
 from fsnet.formats.images import decode_color, decode_depth, decode_mask, read_png
@@ -36,10 +36,6 @@ class ImageCheck:
 
     problems: list[str]
     instances: Counter = field(default_factory=Counter)
-
-
-def _rotation_off(R: np.ndarray) -> float:
-    return max(float(np.abs(R.T @ R - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
 
 
 def check_image(image: BopImage, models_info: dict[int, ModelInfo] | None,
@@ -81,7 +77,7 @@ def check_image(image: BopImage, models_info: dict[int, ModelInfo] | None,
         counts[gt.obj_id] += 1
         if models_info is not None and gt.obj_id not in models_info:
             problems.append(f"{at}: obj_id {gt.obj_id} not in {MODELS_DIR}/{MODELS_INFO_FILE}")
-        off = _rotation_off(gt.R)
+        off = rotation_deviation(gt.R)
         if off > rot_tol:
             problems.append(f"{at}: cam_R_m2c is not a rotation (off by {off:.2g}, tolerance {rot_tol})")
         if gt.t[2] <= 0:

@@ -32,6 +32,12 @@ ROTATION_TOL = 1e-3
 round them to about six digits."""
 
 
+def rotation_deviation(R: np.ndarray) -> float:
+    """How far a (3, 3) matrix is from a rotation: the larger of max |R^T R - I| and |det R - 1| (compared with
+    :data:`ROTATION_TOL`)."""
+    return max(float(np.abs(R.T @ R - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+
+
 def json_floats(values: Any, shape: tuple[int, ...], name: str) -> list[float]:
     """``values`` as a flat list of JSON floats, checked for ``shape`` and finiteness (``name`` in the error);
     ``-0.0`` becomes ``0.0``."""
@@ -158,7 +164,7 @@ def parse_model_info(entry: Any, where: str) -> ModelInfo:
         R = T[:3, :3]
         if not np.allclose(T[3], [0, 0, 0, 1]):
             raise ValueError(f"{field}: last row {T[3].tolist()}, expected [0, 0, 0, 1]")
-        off = max(float(np.abs(R.T @ R - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+        off = rotation_deviation(R)
         if off > ROTATION_TOL:
             raise ValueError(f"{field}: the 3x3 part is not a rotation (off by {off:.2g}, tolerance "
                              f"{ROTATION_TOL})")

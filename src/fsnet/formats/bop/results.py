@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet.formats.bop.models_info import ROTATION_TOL
+from fsnet.formats.bop.models_info import ROTATION_TOL, rotation_deviation
 from fsnet.utils.atomic import atomic_write_bytes
 
 HEADER: tuple[str, ...] = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -94,7 +94,7 @@ def parse_results(text: str, where: str = "results") -> list[BopEstimate]:
             if not math.isfinite(scalars[key]):
                 raise ValueError(f"{at}: field {key!r}: expected a finite number, got {cells[key]!r}")
         R = _field_numbers(cells["R"], 9, f"{at}: field 'R'").reshape(3, 3)
-        off = max(float(np.abs(R.T @ R - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+        off = rotation_deviation(R)
         if off > ROTATION_TOL:
             raise ValueError(f"{at}: field 'R': not a rotation (off by {off:.2g}, tolerance {ROTATION_TOL})")
         t = _field_numbers(cells["t"], 3, f"{at}: field 't'")
