@@ -38,17 +38,6 @@ def dataset_markers() -> tuple[str, ...]:
     return (SUBSET_DIR, f"{MODELS_DIR}/{MODELS_INFO_FILE}")
 
 
-def dataset_card(root: Path) -> dict[str, Any] | None:
-    """The folder's dataset card (written by fsnet-synth), or None; an unreadable one is the reader's to report."""
-    from fsnet.formats.dataset_card import read_dataset_card
-
-    try:
-        card = read_dataset_card(root)
-    except (OSError, ValueError):
-        return None
-    return card if isinstance(card, dict) else None
-
-
 def ensure_data(cfg: DictConfig) -> None:
     """Make sure ``data.root`` holds a dataset before anything is built.
 
@@ -59,7 +48,9 @@ def ensure_data(cfg: DictConfig) -> None:
     """
     root = Path(cfg.data.root)
     generate = cfg.data.get("generate")
-    card = dataset_card(root)
+    from fsnet.formats.dataset_card import generator_card
+
+    card = generator_card(root)
     markers = dataset_markers()
     present = any((root / marker).exists() for marker in markers)
     resume = card is not None and card.get("complete") is False

@@ -34,6 +34,16 @@ def read_dataset_card(root: str | Path) -> Any:
         raise ValueError(f"{path}: not valid JSON ({err})") from None
 
 
+def generator_card(root: str | Path) -> dict[str, Any] | None:
+    """The card as a generator reads it to decide whether it may write into ``root``: the dict, or None when
+    there is none or it is unreadable (then it is not a card a generator wrote; the readers report it)."""
+    try:
+        card = read_dataset_card(root)
+    except (OSError, ValueError):
+        return None
+    return card if isinstance(card, dict) else None
+
+
 def write_dataset_card(root: str | Path, card: Mapping[str, Any]) -> Path:
     """Write ``ROOT/dataset_card.json`` atomically (sorted keys, 2-space indent: deterministic)."""
     return atomic_write_json(Path(root) / DATASET_CARD, card, indent=2, sort_keys=True)

@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 from tqdm import tqdm
 
-from fsnet.formats.dataset_card import DATASET_CARD, read_dataset_card, write_dataset_card
+from fsnet.formats.dataset_card import DATASET_CARD, generator_card, write_dataset_card
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameWorker, library_for, output_for
 from fsnet.synth.output import FrameSummary, SynthOutput, Task
@@ -123,14 +123,6 @@ def available_cores() -> int:
 # --------------------------------------------------------------------------------------------- dataset
 
 
-def _read_card(root: Path) -> dict[str, Any] | None:
-    try:
-        card = read_dataset_card(root)
-    except (OSError, ValueError):  # unreadable: not a card fsnet-synth wrote
-        return None
-    return card if isinstance(card, dict) else None
-
-
 def _flat(data: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(data, dict):
         out: dict[str, Any] = {}
@@ -179,7 +171,7 @@ def _prepare_root(root: Path, cfg: SynthConfig, output: SynthOutput) -> None:
     entries = sorted(p.name for p in root.iterdir()) if root.is_dir() else []
     if not entries:
         return
-    card = _read_card(root)
+    card = generator_card(root)
     ours = card is not None and card.get("generator") == GENERATOR
     ours_layout = output.looks_like_dataset(root)
     listing = ", ".join(entries[:6]) + (", ..." if len(entries) > 6 else "")
