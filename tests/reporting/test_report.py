@@ -14,6 +14,7 @@ from fsnet.cli.report import main as report_main
 from fsnet.reporting.ablation import ABLATION_ROWS
 from fsnet.reporting.collect import collect_runs
 from fsnet.reporting.fraction import fraction_table
+from fsnet.reporting.reconstruction import reconstruction_table
 from fsnet.reporting.tables import ablation_table, runs_table, to_csv, to_latex, to_markdown
 
 SWITCHES = {"g2l": (0, 1, 0, 0), "med4": (1, 0, 1, 1), "med5": (1, 1, 1, 1)}
@@ -104,3 +105,24 @@ def test_layouts_write_three_formats(tmp_path, layout):
     write_run(tmp_path / "runs", "0", "med5", 1, 0.8, 0.4)
     assert report_main([str(tmp_path / "runs"), "--layout", layout, "--out", str(tmp_path / "o")]) == 0
     assert sorted(p.suffix for p in (tmp_path / "o").iterdir()) == [".csv", ".md", ".tex"]
+
+
+def test_reconstruction_layout_has_a_column_per_class_and_a_row_per_experiment(tmp_path, capsys):
+    for name, experiment, seed, errors in (("0", "med5", 1, {"mug": 1.0, "can": 3.0, "mean": 2.0}),
+                                           ("1", "med5", 2, {"mug": 2.0, "can": 4.0, "mean": 3.0}),
+                                           ("2", "med1", 1, {"mug": 9.0, "can": 7.0, "mean": 8.0}),
+                                           ("3", "med3", 1, {})):
+        run = write_run(tmp_path, name, experiment, seed, 0.8, 0.4)
+        doc = json.loads((run / "metrics.json").read_text())
+        doc["reconstruction"] = errors
+        (run / "metrics.json").write_text(json.dumps(doc))
+    write_run(tmp_path, "4", "detector_tiny", 1, 0.5, 0.5)  # no reconstruction at all
+    table = reconstruction_table(collect_runs([tmp_path]))
+    assert table.header == ("experiment", "mug", "can", "mean", "runs")
+    assert table.rows == (("Med1", "9.00", "7.00", "8.00", "1"), ("Med5", "1.50 ± 0.71", "3.50 ± 0.71",
+                                                                 "2.50 ± 0.71", "2"))
+    out = tmp_path / "report"
+    assert report_main([str(tmp_path), "--layout", "reconstruction", "--out", str(out)]) == 0
+    assert "10^-3 m^2" in capsys.readouterr().out
+    rows = list(csv.DictReader(io.StringIO((out / "reconstruction.csv").read_text())))
+    assert rows[1]["mean mean"] == "2.50" and rows[0]["mean std"] == ""

@@ -4,6 +4,7 @@ Examples::
 
     fsnet-report logs/med5/multiruns/2026-12-18_10-00-00 --layout ablation --out results/ablation
     fsnet-report logs/data_fraction --layout fraction --metric exact --out results/fraction
+    fsnet-report logs/ablation --layout reconstruction --out results/reconstruction
     fsnet-report logs --layout runs --out /tmp/runs
 
 Writes ``<layout>.md``, ``<layout>.csv``, ``<layout>.tex`` (and ``fraction.png`` for the fraction layout) into
@@ -19,7 +20,7 @@ from pathlib import Path
 
 from fsnet.utils.atomic import atomic_write_bytes
 
-LAYOUTS = ("ablation", "fraction", "runs")
+LAYOUTS = ("ablation", "fraction", "reconstruction", "runs")
 METRIC_MODES = ("exact", "nocs_legacy")
 
 
@@ -35,12 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     from fsnet.reporting.collect import collect_runs
     from fsnet.reporting.fraction import fraction_figure, fraction_table
+    from fsnet.reporting.reconstruction import reconstruction_table
     from fsnet.reporting.tables import ablation_table, runs_table, to_csv, to_latex, to_markdown
 
     args = build_parser().parse_args(argv)
     try:
         runs = collect_runs(args.logdirs)
-        table = {"ablation": ablation_table, "fraction": fraction_table, "runs": runs_table}[args.layout](
+        table = {"ablation": ablation_table, "fraction": fraction_table, "reconstruction": reconstruction_table,
+                 "runs": runs_table}[args.layout](
             runs, args.metric)
         if not table.rows:
             raise ValueError(f"none of the {len(runs)} runs found fits the {args.layout} layout")
@@ -54,7 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"fsnet-report: error: {err}", file=sys.stderr)
         return 2
-    print(f"{len(runs)} runs, layout {args.layout}, {args.metric} IoU, AP in percent (mean ± std over runs)\n")
+    unit = ("Chamfer distance of the observed points in 10^-3 m^2" if args.layout == "reconstruction"
+            else f"{args.metric} IoU, AP in percent")
+    print(f"{len(runs)} runs, layout {args.layout}, {unit} (mean ± std over runs)\n")
     print(to_markdown(table))
     print("wrote " + ", ".join(map(str, written)))
     return 0

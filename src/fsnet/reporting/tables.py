@@ -1,6 +1,7 @@
 """The tables of ``fsnet-report``: the paper's ablation layout and one line per run, as Markdown, CSV and LaTeX.
 
-Values are AP in percent; a row with several runs (seeds) shows mean ± sample standard deviation.
+Values are AP in percent (the reconstruction layout: 10^-3 m^2); a row with several runs (seeds) shows mean ±
+sample standard deviation.
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ class Cell:
     def std(self) -> float | None:
         return statistics.stdev(self.values) if len(self.values) > 1 else None
 
-    def text(self, pm: str = "±") -> str:
+    def text(self, pm: str = "±", digits: int = 1) -> str:
         if self.mean is None:
             return "-"
-        return f"{self.mean:.1f}" if self.std is None else f"{self.mean:.1f} {pm} {self.std:.1f}"
+        return f"{self.mean:.{digits}f}" if self.std is None else f"{self.mean:.{digits}f} {pm} {self.std:.{digits}f}"
 
 
 def cell(runs: Sequence[RunResult], iou_mode: str, key: str, row: str = "mean") -> Cell:
