@@ -337,11 +337,10 @@ def test_a_folder_with_only_the_test_split_serves_the_test_stage(tiny_copy):
 
 def test_an_evaluation_sample_depends_on_its_frame_and_slot_only(tiny_nocs):
     from fsnet.data.components.object_items import evaluation_generator, object_item
-    from fsnet.data.components.points import PointConfig
-    from fsnet.data.nocs_datamodule import TEST_POINT_DEFAULTS
+    from fsnet.data.components.points import PointConfig, default_test_points
 
     root, written = tiny_nocs
-    points = PointConfig.from_mapping({"n_points": 64}, **TEST_POINT_DEFAULTS)
+    points = PointConfig.from_mapping({"n_points": 64}, **default_test_points())
     f0, f1 = (f"train/scene_{k}/0000" for k in (1, 2))
     boxes = {name: written[name]["label"]["bboxes"] for name in (f0, f1)}
     classes = {name: written[name]["label"]["class_ids"] for name in (f0, f1)}

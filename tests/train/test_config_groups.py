@@ -6,8 +6,11 @@ from __future__ import annotations
 import re
 
 import pytest
+from hydra.utils import get_class, instantiate
 from omegaconf import OmegaConf
 
+from fsnet.cli.train import datamodule_config
+from fsnet.data.components.points import PointConfig
 from fsnet.utils.config import CONFIG_DIR, compose_config
 
 SCHEDULES = sorted(p.stem for p in (CONFIG_DIR / "schedule").glob("*.yaml"))
@@ -57,15 +60,30 @@ def test_the_cpu_method_choices_live_in_model_configs():
     assert large.net.rot_coords and list(large.net.res_widths) == list(paper.net.res_widths)
 
 
-@pytest.mark.parametrize("data", ["nocs", "synthetic", "linemod", "linemod_synthetic"])
-def test_the_test_point_config_matches_the_datamodules_defaults(data):
-    """The DataModules' test-time defaults (used without Hydra) and the data configs say the same."""
-    from fsnet.data.components.points import PointConfig
-    from fsnet.data.nocs_datamodule import TEST_POINT_DEFAULTS
+POINT_SAMPLE_DATA = ["nocs", "synthetic", "synthetic_large", "linemod", "linemod_synthetic"]
 
+
+def composed_datamodule(overrides: list[str]):
+    """The DataModule fsnet-train would build (lazy: nothing is read from the data root)."""
+    return instantiate(datamodule_config(compose_config("train", overrides)), _convert_="all")
+
+
+@pytest.mark.parametrize("data", POINT_SAMPLE_DATA)
+def test_a_datamodule_built_from_python_extracts_test_points_as_its_data_config(data):
+    """The test-time rule has one home (conf/data/points/test_time.yaml): the data config's composed
+    ``test_points`` and a DataModule built without them (given only the training points) agree."""
     cfg = compose_config("train", [f"data={data}"])
-    test_points = OmegaConf.to_container(cfg.data.test_points, resolve=True)
-    from_yaml = PointConfig.from_mapping(test_points)
-    from_python = PointConfig.from_mapping({k: v for k, v in test_points.items() if k not in TEST_POINT_DEFAULTS},
-                                           **TEST_POINT_DEFAULTS)
-    assert from_yaml == from_python
+    composed = composed_datamodule([f"data={data}"])
+    python = get_class(cfg.data._target_)(cfg.data.root, train_points=datamodule_config(cfg)["train_points"])
+    assert python.test_cfg == composed.test_cfg
+    assert python.val_cfg == composed.val_cfg
+    assert composed.test_cfg == PointConfig.from_mapping(OmegaConf.to_container(cfg.data.test_points, resolve=True))
+
+
+@pytest.mark.parametrize("data", POINT_SAMPLE_DATA)
+def test_test_point_overrides_reach_the_datamodule(data):
+    plain = composed_datamodule([f"data={data}"]).test_cfg
+    dm = composed_datamodule([f"data={data}", "data.test_points.max_widen=5", "data.test_points.centre=[box_median]",
+                              "data.train_points.n_points=64"])
+    assert (dm.test_cfg.max_widen, dm.test_cfg.centre, dm.test_cfg.n_points) == (5, ("box_median",), 64)
+    assert dm.test_cfg.slab_radius_mm == plain.slab_radius_mm and dm.test_cfg.jitter_scale is None

@@ -31,7 +31,7 @@ from fsnet.data.components.nocs_objects import (
     seed_worker,
 )
 from fsnet.data.components.object_classes import ObjectClasses
-from fsnet.data.components.points import NOCS_CLASSES, PointConfig
+from fsnet.data.components.points import NOCS_CLASSES, PointConfig, default_test_points
 from fsnet.data.components.splits import (
     STAGE_SETS,
     check_train_fraction,
@@ -44,17 +44,6 @@ from fsnet.utils.config import to_plain
 
 TRAIN_POINT_DEFAULTS: dict[str, Any] = {}
 """Training uses the :class:`PointConfig` defaults (reference values)."""
-
-TEST_POINT_DEFAULTS: dict[str, Any] = {
-    "slab_radius_mm": {"default": 400.0},
-    "max_widen": 3,
-    "centre": ("detection", "box_centre", "box_median"),
-    "min_object_points": 0,
-    "jitter_scale": None,
-}
-"""Test-time differences: 400 mm slab, widened up to 3 times, centre from the detection's pixel (else the
-box centre, else the median of the box points), never dropped for lack of object points (a detector does
-not know the mask), no jitter."""
 
 TEST_BOXES: tuple[str, ...] = ("gt", "detections")
 
@@ -80,7 +69,7 @@ class NocsDataModule(L.LightningDataModule):
         match_iou: 2D IoU a detection needs to take a ground-truth instance's targets.
         intrinsics: camera (mapping with fx, fy, cx, cy); None: the dataset card's, else NOCS-REAL.
         train_points: training :class:`PointConfig` fields (defaults: :data:`TRAIN_POINT_DEFAULTS`).
-        test_points: test :class:`PointConfig` fields (defaults: :data:`TEST_POINT_DEFAULTS`); validation
+        test_points: test :class:`PointConfig` fields (defaults: :func:`default_test_points`); validation
             uses them too, with the training ``min_object_points`` (validation computes losses).
         augment: :class:`AugmentConfig` fields (training only); None or ``{}``: the defaults, all on.
         group_by_frame: train with :class:`FrameGroupedSampler` (objects of a frame in a row; fewer PNG
@@ -127,7 +116,7 @@ class NocsDataModule(L.LightningDataModule):
         self.match_iou = match_iou
         self.intrinsics = to_plain(intrinsics)
         self.train_cfg = PointConfig.from_mapping(to_plain(train_points), **TRAIN_POINT_DEFAULTS)
-        self.test_cfg = PointConfig.from_mapping(to_plain(test_points), **TEST_POINT_DEFAULTS)
+        self.test_cfg = PointConfig.from_mapping(to_plain(test_points), **default_test_points())
         self.val_cfg = replace(self.test_cfg, min_object_points=max(1, self.train_cfg.min_object_points))
         self.augment_cfg = AugmentConfig.from_mapping(to_plain(augment))
         self.group_by_frame = group_by_frame

@@ -4,6 +4,10 @@
 # symmetries from models/models_info.json); validation holds whole training scenes out of training; the test
 # scores the instances of test_targets_bop19.json with ADD(-S) (docs/evaluation.md). `test_boxes: detections`
 # + `detections: file.json` tests on a detector's boxes (class_id = obj_id; frame = test/SSSSSS/IIIIII).
+defaults:
+  - points@test_points: test_time   # data/points/test_time.yaml
+  - _self_
+
 _target_: fsnet.data.linemod_datamodule.LinemodDataModule
 root: ${oc.env:FSNET_LINEMOD_ROOT,${paths.data_dir}/lm}
 generate: null                 # a real dataset: never generated (fsnet-train names a missing root)
@@ -45,19 +49,10 @@ train_points:                  # as data/nocs.yaml; the sphere radius is factor 
   jitter_scale: [0.9, 1.2]
   jitter_shift: 0.1
 
-test_points:
+test_points:                   # data/points/test_time.yaml, with as many points and the same cut as training
   n_points: ${data.train_points.n_points}
   cut: ${data.train_points.cut}
   sphere_factor: ${data.train_points.sphere_factor}
-  slab_radius_mm: {default: 400}
-  min_cut_points: 50
-  widen_factor: 1.5
-  max_widen: 3
-  centre: [detection, box_centre, box_median]
-  centre_window: 2
-  min_object_points: 0
-  jitter_scale: null
-  jitter_shift: 0.0
 
 augment:                       # training only; as data/nocs.yaml, nothing tapered (no bowls or mugs here)
   deform: true

@@ -4,6 +4,10 @@
 # choose the tested checkpoint; `val_split: test` takes them from the test split instead (for watching
 # training only: a warning says so). Test: every test frame with the ground-truth boxes, or
 # `test_boxes: detections` + `detections: file.json` (fsnet.formats.detections).
+defaults:
+  - points@test_points: test_time   # data/points/test_time.yaml
+  - _self_
+
 _target_: fsnet.data.nocs_datamodule.NocsDataModule
 root: ${oc.env:FSNET_NOCS_ROOT,${paths.data_dir}/NOCS}
 generate: null                 # a real dataset: never generated (fsnet-train names a missing root)
@@ -39,19 +43,10 @@ train_points:
   jitter_scale: [0.9, 1.2]     # ground-truth box side lengths x U(0.9, 1.2); null: no jitter
   jitter_shift: 0.1            # box centre moves up to 10 % of the side
 
-test_points:                   # validation uses these too, with the training min_object_points
+test_points:                   # data/points/test_time.yaml, with as many points and the same cut as training
   n_points: ${data.train_points.n_points}
   cut: ${data.train_points.cut}
   sphere_factor: ${data.train_points.sphere_factor}
-  slab_radius_mm: {default: 400}
-  min_cut_points: 50
-  widen_factor: 1.5
-  max_widen: 3                 # widen the cut (x1.5 each) while fewer than min_cut_points remain
-  centre: [detection, box_centre, box_median]   # mask_median is an oracle (ground-truth mask)
-  centre_window: 2
-  min_object_points: 0         # a detector cannot know the mask: never drop for lack of object points
-  jitter_scale: null
-  jitter_shift: 0.0
 
 augment:                       # training only; each switch alone
   deform: true                 # box-cage deformation: per-axis scale, taper for mug/bowl

@@ -28,16 +28,19 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from fsnet.constants import CATEGORIES, DEPTH_UNIT_M
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.camera import depth_to_points
 from fsnet.geometry.rotation import rotation_to_vectors
 from fsnet.geometry.symmetry import canonical_rotation_for_category, canonicalize_circular
+from fsnet.utils.config import CONFIG_DIR
 
 CUT_MODES: tuple[str, ...] = ("sphere", "slab")
 CENTRE_SOURCES: tuple[str, ...] = ("detection", "random_object_point", "box_centre", "box_median",
@@ -54,6 +57,9 @@ CENTRE_SOURCES: tuple[str, ...] = ("detection", "random_object_point", "box_cent
 
 NOCS_CLASSES = ObjectClasses.nocs()
 """The default class table: the six NOCS categories."""
+
+TEST_POINTS_CONFIG: Path = CONFIG_DIR / "data" / "points" / "test_time.yaml"
+"""The test-time point settings, composed into the data configs' ``data.test_points``."""
 
 
 # --------------------------------------------------------------------------------------------- config
@@ -158,6 +164,15 @@ class PointConfig:
             return float(self.sphere_factor * classes.diameter(category))
         name = classes.names[category]
         return self.slab_radius_mm.get(name, self.slab_radius_mm["default"]) * DEPTH_UNIT_M
+
+
+def default_test_points() -> dict[str, Any]:
+    """The :class:`PointConfig` fields test time sets (:data:`TEST_POINTS_CONFIG`: 400 mm slab, widened up to 3
+    times, centre from the detection's pixel, else the box centre, else the median of the box points, never
+    dropped for lack of object points, no jitter), for DataModules built without Hydra. The others keep the
+    :class:`PointConfig` defaults; the data configs tie ``n_points``, ``cut`` and ``sphere_factor`` to training's.
+    """
+    return OmegaConf.to_container(OmegaConf.load(TEST_POINTS_CONFIG), resolve=True)
 
 
 # --------------------------------------------------------------------------------------------- boxes
