@@ -19,18 +19,17 @@ from pathlib import Path
 from typing import Any
 
 from fsnet.data.components.bop_objects import BopObjectDataset
-from fsnet.data.components.bop_splits import BopSplits
-from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
+from fsnet.data.components.bop_splits import BopSplits, BopSplitsMixin
+from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS
 from fsnet.data.components.points import PointConfig
-from fsnet.data.components.splits import STAGE_SETS
 from fsnet.data.nocs_datamodule import NocsDataModule
-from fsnet.formats.bop import BopImage, BopLayout
+from fsnet.formats.bop import BopImage
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
 from fsnet.formats.detections import load_detections
 from fsnet.utils.config import to_plain
 
 
-class LinemodDataModule(NocsDataModule):
+class LinemodDataModule(BopSplitsMixin, NocsDataModule):
     """Per-object point samples of a BOP data set (LINEMOD, or the synthetic LINEMOD-like default).
 
     Args:
@@ -70,24 +69,9 @@ class LinemodDataModule(NocsDataModule):
             raise ValueError(f"evaluation: expected 'add' or 'nocs_map', got {evaluation!r}")
         self.evaluation = evaluation
 
-    @property
-    def layout(self) -> BopLayout:  # type: ignore[override]
-        """The BOP folder (opened on first use)."""
-        return self.splits.layout
-
-    @property
-    def classes(self) -> ObjectClasses:  # type: ignore[override]
-        """The objects used, in one-hot order (from ``models_info.json``, read on first use)."""
-        return self.splits.classes
-
     def evaluation_models(self) -> dict[str, Any]:
         """Per class the evaluation model's vertices, diameter and symmetry (:meth:`BopSplits.evaluation_models`)."""
         return self.splits.evaluation_models()
-
-    def split_frames(self, stage: str | None = None) -> dict[str, list[BopImage]]:
-        """The images of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test)."""
-        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
-                                        STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def build_dataset(self, split: str, frames: list[BopImage], cfg: PointConfig, train: bool,
                       detections: bool = False) -> BopObjectDataset:

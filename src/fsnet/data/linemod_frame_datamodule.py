@@ -15,16 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from fsnet.data.components.bop_frames import BopFrameDataset
-from fsnet.data.components.bop_splits import BopSplits
+from fsnet.data.components.bop_splits import BopSplits, BopSplitsMixin
 from fsnet.data.components.image_augment import ImageAugmentConfig
-from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
-from fsnet.data.components.splits import STAGE_SETS
+from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS
 from fsnet.data.nocs_frame_datamodule import DEFAULT_AUGMENT, NocsFrameDataModule
-from fsnet.formats.bop import BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
 
 
-class LinemodFrameDataModule(NocsFrameDataModule):
+class LinemodFrameDataModule(BopSplitsMixin, NocsFrameDataModule):
     """Whole frames of a BOP data set for the 2D detector.
 
     Args:
@@ -49,20 +47,6 @@ class LinemodFrameDataModule(NocsFrameDataModule):
         self.hparams.update({"objects": self.splits.objects, "train_split": train_split, "test_split": test_split,
                              "test_targets": test_targets, "min_visib_fract": float(min_visib_fract),
                              "continuous_steps": int(continuous_steps)})
-
-    @property
-    def layout(self) -> BopLayout:  # type: ignore[override]
-        return self.splits.layout
-
-    @property
-    def classes(self) -> ObjectClasses:  # type: ignore[override]
-        """The objects, in label order."""
-        return self.splits.classes
-
-    def split_frames(self, stage: str | None = None) -> dict[str, list[BopImage]]:
-        """The images of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test)."""
-        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
-                                        STAGE_SETS.get(stage, STAGE_SETS[None]))
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets a stage needs (``fit``, ``validate``, ``test``, ``predict`` or None: all)."""

@@ -1,5 +1,6 @@
 """Which images of a BOP folder train, validate and test, which of their instances count, and the classes
-(shared by the per-object and the frame DataModules of BOP data).
+(shared by the per-object and the frame DataModules of BOP data, which answer their folder, classes and
+stage images from them through :class:`BopSplitsMixin`).
 
 - classes: the objects ``objects`` (default every object of ``models_info.json``), in that order
   (:meth:`fsnet.data.components.object_classes.ObjectClasses.from_models_info`);
@@ -19,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
-from fsnet.data.components.splits import ALL_SETS, split_lists
+from fsnet.data.components.splits import ALL_SETS, STAGE_SETS, split_lists
 from fsnet.formats.bop import BOP_UNIT_M, BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
 
@@ -140,3 +141,30 @@ class BopSplits:
         return {"model_points": [self.layout.model_points(c.class_id) * BOP_UNIT_M for c in self.classes],
                 "diameters": [c.diameter for c in self.classes], "symmetric": [c.symmetric for c in self.classes],
                 "names": list(self.classes.names)}
+
+
+class BopSplitsMixin:
+    """The folder, the classes and the images of a stage of a DataModule over a BOP folder, from its
+    :class:`BopSplits` (``self.splits``). Listed before the NOCS DataModule a BOP one extends, whose NOCS folder
+    and categories these replace; the validation and subset settings are that DataModule's."""
+
+    splits: BopSplits
+    val_split: str
+    val_frames: int | None
+    train_fraction: float
+    subset_seed: int
+
+    @property
+    def layout(self) -> BopLayout:
+        """The BOP folder (opened on first use)."""
+        return self.splits.layout
+
+    @property
+    def classes(self) -> ObjectClasses:
+        """The objects used, in one-hot (label) order (from ``models_info.json``, read on first use)."""
+        return self.splits.classes
+
+    def split_frames(self, stage: str | None = None) -> dict[str, list[BopImage]]:
+        """The images of the sets a stage needs (:data:`STAGE_SETS`; None: train, val and test)."""
+        return self.splits.split_frames(self.val_split, self.val_frames, self.train_fraction, self.subset_seed,
+                                        STAGE_SETS.get(stage, STAGE_SETS[None]))
