@@ -42,9 +42,6 @@ from fsnet.formats.detections import load_detections
 from fsnet.formats.nocs import NocsFrame, NocsLayout
 from fsnet.utils.config import to_plain
 
-TRAIN_POINT_DEFAULTS: dict[str, Any] = {}
-"""Training uses the :class:`PointConfig` defaults (reference values)."""
-
 TEST_BOXES: tuple[str, ...] = ("gt", "detections")
 
 
@@ -68,7 +65,7 @@ class NocsDataModule(L.LightningDataModule):
         detections: path of the detections JSON (needed with ``test_boxes='detections'``).
         match_iou: 2D IoU a detection needs to take a ground-truth instance's targets.
         intrinsics: camera (mapping with fx, fy, cx, cy); None: the dataset card's, else NOCS-REAL.
-        train_points: training :class:`PointConfig` fields (defaults: :data:`TRAIN_POINT_DEFAULTS`).
+        train_points: training :class:`PointConfig` fields (default: the reference values).
         test_points: test :class:`PointConfig` fields (defaults: :func:`default_test_points`); validation
             uses them too, with the training ``min_object_points`` (validation computes losses).
         augment: :class:`AugmentConfig` fields (training only); None or ``{}``: the defaults, all on.
@@ -115,7 +112,7 @@ class NocsDataModule(L.LightningDataModule):
         self.detections_path = Path(detections) if detections is not None else None
         self.match_iou = match_iou
         self.intrinsics = to_plain(intrinsics)
-        self.train_cfg = PointConfig.from_mapping(to_plain(train_points), **TRAIN_POINT_DEFAULTS)
+        self.train_cfg = PointConfig.from_mapping(to_plain(train_points))
         self.test_cfg = PointConfig.from_mapping(to_plain(test_points), **default_test_points())
         self.val_cfg = replace(self.test_cfg, min_object_points=max(1, self.train_cfg.min_object_points))
         self.augment_cfg = AugmentConfig.from_mapping(to_plain(augment))
