@@ -37,7 +37,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fsnet.models.components.fsnet_net import FSNet, count_parameters
+from fsnet.models.components.fsnet_net import (
+    FSNet,
+    count_parameters,
+    head_points,
+    predicted_object_mask,
+    residual_outputs,
+)
 from fsnet.models.components.gcn3d import GCN3DEncoder, PointFeatures, Topology
 from fsnet.ops import gather_points, native_kernel_error
 from fsnet.utils.allocator import retain_freed_memory
@@ -110,13 +116,13 @@ def straightforward_forward(
     seg_logits, recon = model.seg_head.forward_dense(
         torch.cat([dense, glob, one_hot.unsqueeze(1).expand(b, n, -1)], -1)
     )
-    index, mask = model.select(seg_logits, object_mask, generator)
-    x = torch.cat([gather_points(dense, index), one_hot.unsqueeze(1).expand(b, index.shape[1], -1)], -1)
-    centroid, centred = model.centre_head_points(points, index, mask)
+    mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits)
+    head = head_points(points, mask, model.num_head_points, model.training, generator)
+    x = torch.cat([gather_points(dense, head.index), one_hot.unsqueeze(1).expand(b, head.index.shape[1], -1)], -1)
     out = {"seg_logits": seg_logits, "recon": recon}
-    out.update(model.rotation_head.forward_dense(x, centred))
-    out.update(model.residuals(centroid, centred, one_hot))
-    out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
+    out.update(model.rotation_head.forward_dense(x, head.centred))
+    out.update(residual_outputs(model.residual, head, one_hot))
+    out.update(head_index=head.index, head_mask=head.mask, global_feature=feats.global_feature)
     return out
 
 

@@ -9,6 +9,13 @@ Data flow (defaults = paper widths)::
     rotation head: [layers upsampled, one-hot] of the M points -> green/red vectors (or 8 box corners)
     residual net:  the M points minus the object centroid -> T - centroid, size - category mean size
 
+Two parts (:data:`FSNet.PARTS`) that can be trained apart and loaded from separate checkpoints: the *shape* part
+(encoder, seg/recon head, rotation head; :meth:`FSNet.shape_forward`, which also selects the head points) and the
+*residual* part (the residual PointNet; :meth:`FSNet.residual_forward`), which sees nothing but the head points
+(:class:`HeadPoints`) a mask selects. No gradient flows between them: the residual PointNet reads point
+coordinates, and the mask that picks them is a comparison of logits. :meth:`FSNet.forward` runs both, the paper's
+joint network; :class:`fsnet.models.components.residual_net.ResidualNet` is the residual part alone.
+
 Every per-point head's first layer is evaluated per encoder resolution
 (:meth:`fsnet.models.components.gcn3d.PointFeatures.project`), which is the same linear map as on the
 concatenated 1286/1798-wide feature but skips the upsampled copies. ``experiments/bench_shape_net.py``
@@ -18,6 +25,7 @@ holds the straightforward formulation and the tests check that both give the sam
 from __future__ import annotations
 
 import copy
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -74,6 +82,58 @@ def select_head_points(
     count = mask.sum(dim=1, keepdim=True)
     pos = torch.arange(num_points, device=mask.device).unsqueeze(0) * count // num_points
     return order.gather(1, pos), mask
+
+
+def predicted_object_mask(seg_logits: Tensor) -> Tensor:
+    """(B, N) bool: the points the segmentation ``seg_logits`` (B, N, 2) calls object (object > background)."""
+    return seg_logits[..., 1] > seg_logits[..., 0]
+
+
+class HeadPoints(NamedTuple):
+    """The object points the rotation head and the residual PointNet work on (:func:`head_points`)."""
+
+    index: Tensor
+    """(B, M) long indices into the N input points."""
+    mask: Tensor
+    """(B, N) bool, the mask they were selected from (all points in a row that had none)."""
+    centroid: Tensor
+    """(B, 3) metres, the mean of the mask's points."""
+    centred: Tensor
+    """(B, M, 3) metres, the selected points minus the centroid."""
+
+
+def head_points(points: Tensor, mask: Tensor, num_points: int, random: bool,
+                generator: torch.Generator | None = None) -> HeadPoints:
+    """The ``num_points`` points of ``mask`` the heads see (:func:`select_head_points`) and their mask's centroid.
+
+    Args:
+        points: (B, N, 3) metres.
+        mask: (B, N) bool object points (ground truth or predicted).
+        num_points: M.
+        random: random order (training) or the input order (evaluation, deterministic).
+        generator: random source when ``random`` (global RNG when None).
+    """
+    index, used = select_head_points(mask, num_points, random, generator)
+    w = used.to(points.dtype).unsqueeze(-1)
+    centroid = (points * w).sum(dim=1) / w.sum(dim=1)
+    return HeadPoints(index, used, centroid, gather_points(points, index) - centroid.unsqueeze(1))
+
+
+def residual_outputs(residual: ResidualPointNet, head: HeadPoints, one_hot: Tensor) -> dict[str, Tensor]:
+    """The residual PointNet on the head points, centred by their mask's centroid.
+
+    Args:
+        residual: the network.
+        head: the head points.
+        one_hot: (B, num_categories) class one-hot.
+
+    Returns:
+        ``t_residual`` (B, 3) T - centroid; ``size_residual`` (B, 3) size - class mean size; ``centroid`` (B, 3);
+        ``translation`` (B, 3) centroid + t_residual; metres.
+    """
+    t_res, s_res = residual(head.centred, one_hot)
+    return {"t_residual": t_res, "size_residual": s_res, "centroid": head.centroid,
+            "translation": head.centroid + t_res}
 
 
 class SegReconHead(nn.Module):
@@ -134,6 +194,9 @@ class SegReconHead(nn.Module):
 class FSNet(nn.Module):
     """FS-Net shape network (segmentation, observed-point reconstruction, rotation, residuals).
 
+    Two parts (:data:`PARTS`): ``shape`` (:meth:`shape_forward`) and ``residual`` (:meth:`residual_forward`);
+    :meth:`forward` runs both, the paper's joint network. ``settings`` holds the constructor's arguments.
+
     Args:
         num_categories: number of object categories (one-hot length).
         encoder: ``3dgc`` (paper) or ``pointnet`` (G2L ablation: coordinates through a shared MLP).
@@ -167,6 +230,22 @@ class FSNet(nn.Module):
             :data:`fsnet.ops.backend.KERNEL_BACKENDS`.
     """
 
+    PARTS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "shape": ("encoder", "seg_head", "rotation_head"),
+        "residual": ("residual",),
+    }
+    """The parts and the submodules (attribute names, so state-dict prefixes) that hold each; every parameter and
+    buffer belongs to exactly one part, so the weights of two part checkpoints make one network."""
+    PART_SETTINGS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "shape": ("num_categories", "encoder", "rotation_head", "encoder_widths", "supports", "neighbors",
+                  "pool_rate", "pool_neighbors", "eval_pool_sampling", "final_bn_relu", "seg_widths", "rot_widths",
+                  "rot_fc_width", "num_head_points", "metric_output_unit", "rot_coords"),
+        "residual": ("num_categories", "res_widths", "res_fc_widths", "metric_output_unit"),
+    }
+    """The constructor arguments a part's evaluation outputs depend on besides its weights: the weights of a part
+    fit another network whose settings of that part are the same (training-only settings such as dropout and the
+    speed settings may differ). The residual part's M is the shape part's (it sees the shape part's head points)."""
+
     def __init__(
         self,
         num_categories: int = NUM_CATEGORIES,
@@ -194,6 +273,17 @@ class FSNet(nn.Module):
         kernel_backend: str = "auto",
     ):
         super().__init__()
+        self.settings: dict[str, Any] = plain_settings({
+            "num_categories": num_categories, "encoder": encoder, "rotation_head": rotation_head,
+            "encoder_widths": encoder_widths, "supports": supports, "neighbors": neighbors, "pool_rate": pool_rate,
+            "pool_neighbors": pool_neighbors, "train_pool_sampling": train_pool_sampling,
+            "eval_pool_sampling": eval_pool_sampling, "final_bn_relu": final_bn_relu, "seg_widths": seg_widths,
+            "rot_widths": rot_widths, "rot_fc_width": rot_fc_width, "rot_dropout": rot_dropout,
+            "res_widths": res_widths, "res_fc_widths": res_fc_widths, "res_dropout": res_dropout,
+            "num_head_points": num_head_points, "metric_output_unit": metric_output_unit, "rot_coords": rot_coords,
+            "chunk_elems": chunk_elems, "kernel_backend": kernel_backend,
+        })
+        """The constructor's arguments (lists as tuples), what a part checkpoint is compared with."""
         if encoder not in ENCODERS:
             raise ValueError(f"encoder: expected one of {ENCODERS}, got {encoder!r}")
         if num_categories < 1 or num_head_points < 1:
@@ -254,32 +344,43 @@ class FSNet(nn.Module):
                 f"got {tuple(object_mask.shape)} {object_mask.dtype}"
             )
 
-    def select(
-        self, seg_logits: Tensor, object_mask: Tensor | None, generator: torch.Generator | None
-    ) -> tuple[Tensor, Tensor]:
-        """Points for the rotation head and the residual net: the ground-truth ``object_mask`` when given,
-        else the predicted one (object logit > background logit); random order in training mode,
-        deterministic in eval mode (see :func:`select_head_points`).
+    def one_hot(self, category: Tensor, dtype: torch.dtype) -> Tensor:
+        """(B, num_categories) one-hot of the (B,) class indices."""
+        return F.one_hot(category.long(), self.num_categories).to(dtype)
+
+    def shape_forward(
+        self,
+        points: Tensor,
+        category: Tensor,
+        object_mask: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[dict[str, Tensor], HeadPoints]:
+        """The shape part: encoder, segmentation and reconstruction, head points, rotation head.
+
+        Args: as :meth:`forward`.
+
+        Returns:
+            ``(outputs, head points)``: the outputs are :meth:`forward`'s without the residual part's
+            (``t_residual``, ``size_residual``, ``centroid``, ``translation``); the head points come from
+            ``object_mask`` when given, else from the predicted segmentation.
         """
-        mask = object_mask if object_mask is not None else seg_logits[..., 1] > seg_logits[..., 0]
-        return select_head_points(mask, self.num_head_points, self.training, generator)
+        if self.training and self.inference_only:
+            raise RuntimeError("FSNet.fused_for_inference() copies are for inference: call .eval() on them")
+        self.check_inputs(points, category, object_mask)
+        one_hot = self.one_hot(category, points.dtype)
+        feats = self.encoder(points, generator)
+        seg_logits, recon = self.seg_head(feats, one_hot)
+        mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits)
+        head = head_points(points, mask, self.num_head_points, self.training, generator)
+        out = {"seg_logits": seg_logits, "recon": recon}
+        out.update(self.rotation_head(feats, one_hot, head.index, head.centred))
+        out.update(head_index=head.index, head_mask=head.mask, global_feature=feats.global_feature)
+        return out, head
 
-    @staticmethod
-    def centre_head_points(points: Tensor, index: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
-        """(centroid (B, 3) of the mask's points, the selected points (B, M, 3) minus it), metres."""
-        w = mask.to(points.dtype).unsqueeze(-1)
-        centroid = (points * w).sum(dim=1) / w.sum(dim=1)
-        return centroid, gather_points(points, index) - centroid.unsqueeze(1)
-
-    def residuals(self, centroid: Tensor, centred: Tensor, one_hot: Tensor) -> dict[str, Tensor]:
-        """Residual PointNet on the selected points, centred by the centroid of the mask's points."""
-        t_res, s_res = self.residual(centred, one_hot)
-        return {
-            "t_residual": t_res,
-            "size_residual": s_res,
-            "centroid": centroid,
-            "translation": centroid + t_res,
-        }
+    def residual_forward(self, head: HeadPoints, category: Tensor) -> dict[str, Tensor]:
+        """The residual part on the head points (the second output of :meth:`shape_forward`); outputs as
+        :func:`residual_outputs`. ``category``: (B,) long class indices."""
+        return residual_outputs(self.residual, head, self.one_hot(category, head.centred.dtype))
 
     def forward(
         self,
@@ -288,7 +389,7 @@ class FSNet(nn.Module):
         object_mask: Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> dict[str, Tensor]:
-        """Run the network.
+        """Run the network (both parts).
 
         Args:
             points: (B, N, 3) metres, camera frame (the crop, object and background).
@@ -310,19 +411,15 @@ class FSNet(nn.Module):
             ``head_index`` (B, M) the selected points; ``head_mask`` (B, N) the mask they came from;
             ``global_feature`` (B, C).
         """
-        if self.training and self.inference_only:
-            raise RuntimeError("FSNet.fused_for_inference() copies are for inference: call .eval() on them")
-        self.check_inputs(points, category, object_mask)
-        one_hot = F.one_hot(category.long(), self.num_categories).to(points.dtype)
-        feats = self.encoder(points, generator)
-        seg_logits, recon = self.seg_head(feats, one_hot)
-        index, mask = self.select(seg_logits, object_mask, generator)
-        centroid, centred = self.centre_head_points(points, index, mask)
-        out = {"seg_logits": seg_logits, "recon": recon}
-        out.update(self.rotation_head(feats, one_hot, index, centred))
-        out.update(self.residuals(centroid, centred, one_hot))
-        out.update(head_index=index, head_mask=mask, global_feature=feats.global_feature)
+        out, head = self.shape_forward(points, category, object_mask, generator)
+        out.update(self.residual_forward(head, category))
         return out
+
+
+def plain_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """Constructor arguments with every list or tuple as a tuple of plain values (configs give lists, defaults
+    tuples), so that two networks' settings compare equal when they build the same network."""
+    return {k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in settings.items()}
 
 
 def count_parameters(module: nn.Module) -> int:
