@@ -17,8 +17,11 @@ from fsnet.inference.checkpoint import (
     CheckpointError,
     build_module,
     check_training_checkpoint,
+    describe,
     load_checkpoint,
+    module_kind,
 )
+from fsnet.inference.pose_estimator import PoseEstimator
 from fsnet.models.detector_module import DetectorModule
 from fsnet.models.fsnet_module import FSNetModule
 
@@ -121,3 +124,17 @@ def test_description_holds_plain_values_only(pose_ckpt):
 
     assert plain(description)
     assert dataclasses.is_dataclass(PointConfig)  # the test settings round-trip through asdict
+
+
+def test_a_residual_checkpoint_is_no_pose_checkpoint_and_the_error_says_what_to_do(tmp_path):
+    from fsnet.models.residual_module import ResidualModule
+
+    assert module_kind(ResidualModule) == "residual" and module_kind(FSNetModule) == "pose"
+    residual = tmp_path / "residual.ckpt"
+    torch.save({"state_dict": {}, DESCRIPTION_KEY: describe("residual", {}, {})}, residual)
+    with pytest.raises(CheckpointError, match=r"residual.ckpt: is a residual checkpoint but was given as the pose "
+                                              r"checkpoint \(expected a pose checkpoint\); a residual checkpoint holds "
+                                              r"only the translation and size network; combine it with a shape "
+                                              r"checkpoint"):
+        PoseEstimator.from_checkpoints(pose=residual)
+    assert load_checkpoint(residual, "residual").kind == "residual"

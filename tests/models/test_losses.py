@@ -106,3 +106,17 @@ def test_discrete_symmetries_do_not_punish_an_equivalent_rotation():
     assert plain["rot"] == pytest.approx(8.0 / 2, abs=1e-5)
     # with groups of one rotation the loss is exactly the plain one
     assert torch.equal(FSNetLoss()(out, batch, symmetries=groups[:, :1])["rot"], plain["rot"])
+
+
+def test_the_residual_term_is_the_residual_loss_the_residual_module_optimises():
+    from fsnet.models.losses import ResidualLoss
+
+    batch = _batch()
+    outputs = {**_perfect(batch), "translation": batch["T"] + 0.01, "size_residual": batch["size_residual"] - 0.02}
+    residual = ResidualLoss()(outputs, batch)
+    assert torch.allclose(residual["translation"], torch.tensor(1e-4)) and torch.allclose(residual["size"],
+                                                                                           torch.tensor(4e-4))
+    assert torch.equal(FSNetLoss()(outputs, batch)["res"], residual["total"])
+    assert torch.allclose(ResidualLoss(translation=2.0, size=0.0)(outputs, batch)["total"], torch.tensor(2e-4))
+    with pytest.raises(ValueError, match="residual loss weight size must be >= 0"):
+        ResidualLoss(size=-1.0)

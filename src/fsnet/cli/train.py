@@ -10,6 +10,10 @@ Examples::
     fsnet-train +experiment=detector_tiny +schedule=detector_long_cpu  # the 2D detector (writes detections)
     fsnet-train +experiment=med5 train=false ckpt_path=.../last.ckpt \
         data.test_boxes=detections data.detections=.../detections_test.json   # pose on detector boxes
+    fsnet-train +experiment=shape                                           # two stages: the shape part,
+    fsnet-train +experiment=residual model.shape_ckpt=SHAPE.ckpt            # the residual part on its masks,
+    fsnet-train +experiment=med5 model.shape_ckpt=SHAPE.ckpt model.residual_ckpt=RESIDUAL.ckpt train=false
+                                                                            # both as one network, tested
 """
 
 from __future__ import annotations
@@ -103,6 +107,9 @@ def set_classes_from_data(cfg: DictConfig, datamodule: Any) -> None:
 
 
 TEST_CHECKPOINTS = ("best", "last")
+COMBINED_CHECKPOINT = "combined.ckpt"
+"""What a ``train=false`` run whose weights came from part checkpoints saves them as (one pose checkpoint, in the
+run's checkpoint folder), after its test."""
 
 
 def resume_checkpoint(cfg: DictConfig) -> str | None:
@@ -149,6 +156,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     set_classes_from_data(cfg, datamodule)
     model = instantiate(cfg.model, _convert_="all")
+    from_parts = start_from_part_checkpoints(cfg, model, datamodule)
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     description = describe_training_run(OmegaConf.to_container(cfg.model, resolve=True), model, datamodule)
     if description is not None:  # every checkpoint carries what inference needs (fsnet.inference.checkpoint)
@@ -161,6 +169,10 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         tested = checkpoint_to_test(cfg, trainer)
         trainer.test(model, datamodule=datamodule, ckpt_path=tested, verbose=False)
         print("\n" + model.format_results("test"))
+        if from_parts and not cfg.train:  # the tested combination, as one checkpoint
+            tested = str(Path(cfg.callbacks.model_checkpoint.dirpath) / COMBINED_CHECKPOINT)
+            trainer.save_checkpoint(tested)
+            print(f"wrote {tested}")
         if trainer.is_global_zero:
             resolved = {key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
                         for key, value in cfg.items() if key != "hydra"}  # hydra: only resolvable in the app
@@ -178,18 +190,39 @@ def task_overrides() -> list[str]:
 
 
 def check_checkpoint_argument(cfg: DictConfig) -> None:
-    """Before anything is built: ``train=false`` needs ``ckpt_path`` (else the test would score random weights),
-    and a given checkpoint must be readable and of the kind the run trains (one clear error otherwise)."""
+    """Before anything is built: ``train=false`` needs ``ckpt_path``, or every part checkpoint of a module whose
+    weights can come from parts (else the test would score random weights); a given checkpoint, and every
+    checkpoint the model config names (the module's ``CHECKPOINT_ARGUMENTS``), must be readable and of the kind
+    expected (one clear error otherwise)."""
     from hydra.utils import get_class
 
-    from fsnet.inference.checkpoint import check_training_checkpoint, module_kind
+    from fsnet.inference.checkpoint import check_training_checkpoint, load_checkpoint, module_kind
 
+    module_class = get_class(cfg.model._target_)
     ckpt_path = cfg.get("ckpt_path")
-    if not cfg.train and cfg.test and not ckpt_path:
-        raise ValueError("train=false tests a trained model: give its checkpoint with ckpt_path=PATH (without one "
-                         "the test would score randomly initialised weights)")
+    parts = getattr(module_class, "PART_CHECKPOINTS", {})
+    if not cfg.train and cfg.test and not ckpt_path and not (parts and all(cfg.model.get(a) for a in parts.values())):
+        given = f" (or all of {', '.join(f'model.{a}' for a in parts.values())})" if parts else ""
+        raise ValueError(f"train=false tests a trained model: give its checkpoint with ckpt_path=PATH{given} "
+                         "(without one the test would score randomly initialised weights)")
     if ckpt_path:
-        check_training_checkpoint(ckpt_path, module_kind(get_class(cfg.model._target_)))
+        check_training_checkpoint(ckpt_path, module_kind(module_class))
+    for argument, kind in getattr(module_class, "CHECKPOINT_ARGUMENTS", {}).items():
+        if cfg.model.get(argument):
+            load_checkpoint(cfg.model[argument], kind, role=f"model.{argument}")
+
+
+def start_from_part_checkpoints(cfg: DictConfig, model: Any, datamodule: Any) -> list[str]:
+    """A run that does not resume (no ``ckpt_path``) starts the parts of a module that can take them from part
+    checkpoints (``load_part_checkpoints``: FSNetModule's ``model.shape_ckpt``, ``model.residual_ckpt``) from
+    them; returns the parts loaded."""
+    load = getattr(model, "load_part_checkpoints", None)
+    if load is None or resume_checkpoint(cfg) is not None:
+        return []
+    loaded = load(getattr(datamodule, "classes", None))
+    if loaded:
+        print(f"fsnet-train: the {' and '.join(loaded)} part(s) from their checkpoints", file=sys.stderr)
+    return loaded
 
 
 def checkpoint_to_test(cfg: DictConfig, trainer) -> str | None:

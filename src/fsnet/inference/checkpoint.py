@@ -4,13 +4,18 @@ one back with one clear error for everything that can be wrong with the file.
 Every checkpoint ``fsnet-train`` writes holds, next to Lightning's entries, under :data:`DESCRIPTION_KEY`::
 
     {"format_version": 1,
-     "kind": "pose" | "detector",
+     "kind": "pose" | "residual" | "detector",
      "model": <the resolved model config, a plain dict with Hydra _target_ keys>,
      "data": <what inference needs of the data settings>}
 
-``data`` of either kind: ``classes``, the data's classes
+``pose``: an :class:`fsnet.models.fsnet_module.FSNetModule` (the whole FS-Net, what inference uses); ``residual``: a
+:class:`fsnet.models.residual_module.ResidualModule` (the translation and size residual net alone, no rotation:
+it becomes part of a pose checkpoint through ``fsnet-train model.shape_ckpt=... model.residual_ckpt=...``, never
+used for inference by itself); ``detector``: a :class:`fsnet.models.detector_module.DetectorModule`.
+
+``data`` of every kind: ``classes``, the data's classes
 (:meth:`fsnet.data.components.object_classes.ObjectClasses.to_plain`: names, ids, mean sizes, symmetries; None:
-the NOCS categories). ``data`` of a pose checkpoint: ``test_points`` (the test
+the NOCS categories). ``data`` of a pose or residual checkpoint: ``test_points`` (the test
 :class:`fsnet.data.components.points.PointConfig` fields), ``intrinsics`` (``{fx, fy, cx, cy}`` when the run
 set them, else None) and ``seed`` (the evaluation sampling seed); of a detector checkpoint: ``image_size``
 ([H, W] network input). The detector's post-processing thresholds are model settings (``conf_threshold``, ...
@@ -35,10 +40,17 @@ DESCRIPTION_KEY = "fsnet"
 """Top-level checkpoint key of the description."""
 FORMAT_VERSION = 1
 """Version of the description this fsnet writes and reads."""
-KINDS: tuple[str, ...] = ("pose", "detector")
+KINDS: tuple[str, ...] = ("pose", "residual", "detector")
 ZIP_MAGIC = b"PK\x03\x04"
 """How a checkpoint file starts (torch.save writes a zip archive)."""
-ROLE_NAMES: dict[str, str] = {"pose": "the pose checkpoint", "detector": "the detector checkpoint"}
+ROLE_NAMES: dict[str, str] = {"pose": "the pose checkpoint", "residual": "the residual checkpoint",
+                              "detector": "the detector checkpoint"}
+KIND_HINTS: dict[tuple[str, str], str] = {
+    ("residual", "pose"): "a residual checkpoint holds only the translation and size network; combine it with a "
+                          "shape checkpoint into a pose checkpoint: fsnet-train +experiment=med5 "
+                          "model.shape_ckpt=SHAPE.ckpt model.residual_ckpt=RESIDUAL.ckpt train=false",
+}
+"""What to do with a checkpoint of kind ``[0]`` where one of kind ``[1]`` is expected (appended to the error)."""
 
 
 class CheckpointError(ValueError):
@@ -52,7 +64,7 @@ class CheckpointContents:
 
     Attributes:
         path: the file.
-        kind: ``'pose'`` or ``'detector'``.
+        kind: one of :data:`KINDS`.
         model: the resolved model config (``_target_`` keys; :func:`build_module` instantiates it).
         data: the data settings of the description (see the module docstring).
         state_dict: the LightningModule's weights.
@@ -69,7 +81,7 @@ def describe(kind: str, model: Mapping[str, Any], data: Mapping[str, Any]) -> di
     """The description a checkpoint of ``kind`` carries under :data:`DESCRIPTION_KEY`.
 
     Args:
-        kind: ``'pose'`` or ``'detector'``.
+        kind: one of :data:`KINDS`.
         model: the resolved model config as plain containers (``_target_`` keys kept).
         data: the data settings inference needs (plain values).
     """
@@ -79,20 +91,24 @@ def describe(kind: str, model: Mapping[str, Any], data: Mapping[str, Any]) -> di
 
 
 def module_kind(module_class: type) -> str | None:
-    """``'pose'`` for FS-Net's LightningModule (and subclasses), ``'detector'`` for the detector's, else None."""
+    """``'pose'`` for FS-Net's LightningModule (and subclasses), ``'residual'`` for its residual part's,
+    ``'detector'`` for the detector's, else None."""
     from fsnet.models.detector_module import DetectorModule
     from fsnet.models.fsnet_module import FSNetModule
+    from fsnet.models.residual_module import ResidualModule
 
     if issubclass(module_class, DetectorModule):
         return "detector"
     if issubclass(module_class, FSNetModule):
         return "pose"
+    if issubclass(module_class, ResidualModule):
+        return "residual"
     return None
 
 
 def describe_training_run(model_cfg: Mapping[str, Any], model: Any, datamodule: Any) -> dict[str, Any] | None:
     """The description of the checkpoints a training run writes, from its instantiated module and DataModule;
-    None for a module that is neither FS-Net's nor the detector's.
+    None for a module of no :data:`KINDS`.
 
     Args:
         model_cfg: the resolved ``cfg.model`` as plain containers.
@@ -105,9 +121,9 @@ def describe_training_run(model_cfg: Mapping[str, Any], model: Any, datamodule: 
     if kind == "detector":
         return describe("detector", model_cfg, {"image_size": [int(v) for v in datamodule.image_size],
                                                 "classes": classes})
-    if kind == "pose":
+    if kind in ("pose", "residual"):
         points = getattr(datamodule, "test_cfg", None)
-        return describe("pose", model_cfg, {
+        return describe(kind, model_cfg, {
             "classes": classes,
             "test_points": None if points is None else dataclasses.asdict(points),
             "intrinsics": getattr(datamodule, "intrinsics", None),
@@ -171,8 +187,9 @@ def _description(path: Path, content: Mapping[str, Any]) -> dict[str, Any] | Non
 def _check_kind(path: Path, kind: str, expected: str | None, role: str | None) -> None:
     if expected is not None and kind != expected:
         given = role or ROLE_NAMES[expected]
+        hint = KIND_HINTS.get((kind, expected))
         raise CheckpointError(f"{path}: is a {kind} checkpoint but was given as {given} (expected a {expected} "
-                              f"checkpoint)")
+                              f"checkpoint){'; ' + hint if hint else ''}")
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None, role: str | None = None,
@@ -181,14 +198,14 @@ def load_checkpoint(path: str | Path, kind: str | None = None, role: str | None 
 
     Args:
         path: the ``.ckpt`` file.
-        kind: the kind the caller needs (``'pose'``, ``'detector'``) or None for either.
+        kind: the kind the caller needs (one of :data:`KINDS`) or None for any.
         role: how the caller names the argument in errors (e.g. ``'--pose'``); default: "the pose checkpoint".
         map_location: ``torch.load``'s.
 
     Raises:
         CheckpointError: the file is missing, corrupted or truncated, not a checkpoint, holds arbitrary Python
             objects, lacks the description (written by an fsnet before self-describing checkpoints), has
-            another format version, or is of the other kind.
+            another format version, or is of another kind.
     """
     path = Path(path)
     content = _lightning_checkpoint(path, _read(path, map_location))

@@ -14,6 +14,9 @@
   centroid of the points the heads used (ground-truth or predicted mask), so its target is ``T - centroid``
   and the term is computed as the MSE of ``translation = centroid + residual`` against ``T``.
 Default weights are the paper's 0.001 / 1 / 0.001 / 1 (``conf/model/fsnet.yaml``).
+
+``L_res`` is :class:`ResidualLoss`, the one loss of the residual part: :class:`FSNetLoss` weighs it with the other
+three for the joint network, :class:`fsnet.models.residual_module.ResidualModule` optimises it alone.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from fsnet.models.components.rotation_heads import box_corner_targets
 from fsnet.ops.chamfer import chamfer_distance
 
 LOSS_TERMS: tuple[str, ...] = ("seg", "rec", "rot", "res")
+RESIDUAL_TERMS: tuple[str, ...] = ("translation", "size")
+"""The two terms of ``L_res`` (:class:`ResidualLoss`)."""
 
 
 def cosine_loss(pred: Tensor, target: Tensor) -> Tensor:
@@ -59,12 +64,44 @@ def symmetric_rotation_loss(green: Tensor, red: Tensor, green_target: Tensor, re
     return loss.amin(dim=1)
 
 
+class ResidualLoss(nn.Module):
+    """``L_res``: the MSE (m^2) of the predicted translation against T plus the MSE of the size residual.
+
+    The translation term compares ``translation`` (centroid + residual) with ``T``, not the residual with the
+    sample's ``t_residual`` (T minus the centroid of the ground-truth object points): on a predicted mask the
+    network's residual is relative to that mask's centroid.
+
+    Args:
+        translation, size: the terms' weights (1 and 1: the paper's ``L_res``).
+    """
+
+    def __init__(self, translation: float = 1.0, size: float = 1.0) -> None:
+        super().__init__()
+        for name, value in (("translation", translation), ("size", size)):
+            if value < 0:
+                raise ValueError(f"residual loss weight {name} must be >= 0, got {value}")
+        self.weights = {"translation": float(translation), "size": float(size)}
+
+    def forward(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """The terms (:data:`RESIDUAL_TERMS`) and their weighted sum ``total`` (scalars).
+
+        Args:
+            outputs: ``translation``, ``size_residual`` (B, 3) metres.
+            batch: ``T``, ``size_residual`` (B, 3) metres.
+        """
+        terms = {"translation": F.mse_loss(outputs["translation"], batch["T"]),
+                 "size": F.mse_loss(outputs["size_residual"], batch["size_residual"])}
+        terms["total"] = self.weights["translation"] * terms["translation"] + self.weights["size"] * terms["size"]
+        return terms
+
+
 class FSNetLoss(nn.Module):
     """Weighted sum of the four FS-Net loss terms.
 
     Args:
         seg, rec, rot, res: the weights (paper: 0.001, 1, 0.001, 1). ``rec = 0`` is the "no observed-point
-            reconstruction" ablation (the term is still logged).
+            reconstruction" ablation (the term is still logged); ``res = 0`` trains the shape part alone (stage 1
+            of the two-stage recipe: no other term reaches the residual PointNet).
         red_weight: lambda_r for objects that are not circularly symmetric.
     """
 
@@ -76,6 +113,7 @@ class FSNetLoss(nn.Module):
                 raise ValueError(f"loss weight {name} must be >= 0, got {value}")
         self.weights = {"seg": float(seg), "rec": float(rec), "rot": float(rot), "res": float(res)}
         self.red_weight = float(red_weight)
+        self.residual = ResidualLoss()
 
     def forward(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor],
                 symmetries: Tensor | None = None) -> dict[str, Tensor]:
@@ -105,10 +143,6 @@ class FSNetLoss(nn.Module):
             else:
                 rot = symmetric_rotation_loss(outputs["green"], outputs["red"], batch["green"], batch["red"],
                                               red_weight, symmetries).mean()
-        # Not the sample's t_residual (T minus the centroid of the ground-truth object points): with the heads
-        # on the predicted mask the network's residual is relative to that mask's centroid.
-        res = (F.mse_loss(outputs["translation"], batch["T"])
-               + F.mse_loss(outputs["size_residual"], batch["size_residual"]))
-        terms = {"seg": seg, "rec": rec, "rot": rot, "res": res}
+        terms = {"seg": seg, "rec": rec, "rot": rot, "res": self.residual(outputs, batch)["total"]}
         terms["total"] = sum(self.weights[k] * terms[k] for k in LOSS_TERMS)
         return terms

@@ -17,6 +17,11 @@ def symmetric_categories(category: Tensor) -> Tensor:
     return torch.tensor(symmetric_by_category(handle_visible=True), device=category.device)[category]
 
 
+def predict_size(size_residual: Tensor, mean_size: Tensor) -> Tensor:
+    """(B, 3) metres: the class mean size plus the predicted residual, at least 0.1 mm per side."""
+    return (mean_size + size_residual.detach()).clamp_min(1e-4)
+
+
 def predict_pose(outputs: Mapping[str, Tensor], category: Tensor, mean_size: Tensor,
                  rotation_method: str = "svd", symmetric: Tensor | None = None) -> dict[str, Tensor]:
     """Rotation (B,3,3), translation (B,3) metres and size (B,3) metres from the network outputs.
@@ -39,6 +44,6 @@ def predict_pose(outputs: Mapping[str, Tensor], category: Tensor, mean_size: Ten
             symmetric = symmetric_categories(category)
         rotation = rotation_from_vectors(outputs["green"].detach(), outputs["red"].detach(),
                                          method=rotation_method, symmetric=symmetric)
-    size = (mean_size + outputs["size_residual"].detach()).clamp_min(1e-4)
-    return {"R": rotation.detach(), "T": outputs["translation"].detach(), "size": size}
+    return {"R": rotation.detach(), "T": outputs["translation"].detach(),
+            "size": predict_size(outputs["size_residual"], mean_size)}
 

@@ -1,8 +1,11 @@
 """The ``metrics.json`` every fsnet-train run writes into its run folder after its test.
 
 Pose runs: the NOCS metric document of ``fsnet-score`` (:mod:`fsnet.metrics.metrics_document`, both IoU modes;
-on instance-level BOP data the ADD(-S) document of ``fsnet-score --bop`` instead) plus ``"reconstruction"``
-(:class:`fsnet.metrics.reconstruction.ReconstructionError` per class, 10^-3 m^2).
+on instance-level BOP data the ADD(-S) document of ``fsnet-score --bop`` instead), ``"residual_error"``
+(:class:`fsnet.metrics.residual_error.ResidualError`: translation and size error per class, cm) and
+``"reconstruction"`` (:class:`fsnet.metrics.reconstruction.ReconstructionError` per class, 10^-3 m^2).
+Residual runs (:class:`fsnet.models.residual_module.ResidualModule`): ``"residual_error"``, and the pose document
+when a shape checkpoint gave them rotations. Both are the module's ``metrics_document()``.
 Detector runs: ``"detection"`` (COCO box mAP: ``map``, ``map_50``, ``map_75``, ``per_class``). Both add::
 
     "run": {"experiment", "switches" (pose runs: 3DGC / DEF / OPR / DR), "seed", "data_root", "train_fraction",
@@ -52,22 +55,17 @@ def run_document(cfg: Mapping[str, Any], module: Any, trainer: Any, checkpoint_t
 
     Args:
         cfg: the resolved run config (plain containers).
-        module: the LightningModule after ``trainer.test`` (FSNetModule or DetectorModule).
+        module: the LightningModule after ``trainer.test`` (FSNetModule, ResidualModule or DetectorModule).
         trainer: the Trainer (its checkpoint callback names the best validation score).
         checkpoint_tested: the weights the test used (None: the final weights in memory).
         wall_time_s: seconds from the start of the run to the end of the test.
         overrides: the command line's Hydra overrides.
     """
-    from fsnet.metrics.metrics_document import metrics_document
+    from fsnet.inference.checkpoint import module_kind
 
-    if hasattr(module, "last_metric_results"):  # the pose network: NOCS mAP, or ADD(-S) on instance-level data
-        if getattr(module, "evaluation", "nocs_map") == "add":
-            doc = dict(module.last_results.get("test", {}))
-        else:
-            doc = metrics_document(module.last_metric_results.get("test", {}),
-                                   module.last_num_frames.get("test", 0))
-        doc["reconstruction"] = module.last_reconstruction.get("test", {})
-        switches = ablation_switches(cfg)
+    if hasattr(module, "metrics_document"):  # FS-Net's modules: the pose metric, the residual errors
+        doc = module.metrics_document("test")
+        switches = ablation_switches(cfg) if module_kind(type(module)) == "pose" else None
     else:
         table = module.last_results["test"]["table"]
         doc = {"detection": {"map": table["map"], "map_50": table["map_50"], "map_75": table["map_75"],

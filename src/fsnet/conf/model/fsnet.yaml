@@ -4,6 +4,9 @@ _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
 heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points (false: on the
                             # predicted mask, as at test time; the CPU schedules do that)
+shape_ckpt: null            # a pose checkpoint whose shape part (encoder, seg/recon, rotation) starts the network
+residual_ckpt: null         # a residual checkpoint (+experiment=residual) whose residual part starts the network
+                            # (both: the two-stage recipe's combination, README "Two stages")
 
 net:
   _target_: fsnet.models.components.fsnet_net.FSNet
