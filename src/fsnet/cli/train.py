@@ -146,6 +146,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     test_ckpt = cfg.get("test_ckpt", "best")
     if test_ckpt not in TEST_CHECKPOINTS:  # before the training, not after it
         raise ValueError(f"test_ckpt: expected one of {TEST_CHECKPOINTS}, got {test_ckpt!r}")
+    check_model_choice(cfg)
     check_checkpoint_argument(cfg)
     if cfg.get("retain_freed_memory", False):
         from fsnet.utils.allocator import retain_freed_memory
@@ -187,6 +188,16 @@ def task_overrides() -> list[str]:
     from hydra.core.hydra_config import HydraConfig
 
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+
+
+def check_model_choice(cfg: DictConfig) -> None:
+    """An experiment that trains one LightningModule (``requires_module``, e.g. ``+experiment=residual``) refuses
+    a ``model=`` of another: a command-line ``model=`` beats the experiment's own choice in Hydra, and would
+    silently train the other module under the experiment's name."""
+    required = cfg.get("requires_module")
+    if required and cfg.model._target_ != required:
+        raise ValueError(f"this experiment ({cfg.get('task_name')}) trains {required}, but model= chose "
+                         f"{cfg.model._target_}: give a model config of that module")
 
 
 def check_checkpoint_argument(cfg: DictConfig) -> None:

@@ -19,4 +19,5 @@ train: true
 test: true                  # evaluate on the test split after training (the weights test_ckpt names)
 test_ckpt: best             # best: the best checkpoint by the monitored metric (else the final weights); last: the final weights
 ckpt_path: null             # resume training from this checkpoint (e.g. .../checkpoints/last.ckpt)
+requires_module: null       # an experiment's LightningModule (model._target_): fsnet-train refuses another model=
 retain_freed_memory: true   # glibc malloc keeps freed memory: large tensors stop page-faulting (fsnet.utils.allocator)

@@ -8,8 +8,8 @@ defaults:
   - override /model: residual
 
 task_name: residual
+requires_module: fsnet.models.residual_module.ResidualModule   # fsnet-train refuses model=fsnet_* here
 callbacks:
   model_checkpoint:
     monitor: val/translation_error_cm/mean
     mode: min
-  pose_images: null            # nothing to draw without the shape network's outputs
