@@ -93,3 +93,30 @@ def test_the_linemod_data_configs_compose(data):
     assert cfg.data.objects == [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15]
     assert cfg.data.test_targets == "test_targets_bop19.json"
     assert (cfg.data.generate is None) == (data == "linemod")
+
+
+@pytest.mark.slow
+def test_the_residual_part_trains_alone_on_bop_data_with_per_object_errors_and_add_from_a_shape_checkpoint(
+        tiny_bop, tmp_path):
+    import json
+
+    root = tiny_bop[0]
+    short = ("trainer.max_epochs=1", "trainer.num_sanity_val_steps=0")
+    train(compose(pose_overrides, root, tmp_path / "shape", *short, "model.loss.res=0", "test=false"))
+    shape_ckpt = tmp_path / "shape" / "run" / "checkpoints" / "last.ckpt"
+
+    def residual_overrides(root, out, *extra):
+        own = ("+experiment=linemod", "model=fsnet_tiny", "callbacks.model_checkpoint.monitor=null")
+        return [*(o for o in pose_overrides(root, out) if o not in own), "+experiment=residual",
+                "data=linemod_synthetic", "model=residual_tiny", *extra]
+
+    objects = {"obj_000001", "obj_000010", "mean"}
+    for name, extra in (("gt", ()), ("shape", (f"model.shape_ckpt={shape_ckpt}",))):
+        results = train(compose(residual_overrides, root, tmp_path / name, *short, *extra))
+        doc = json.loads((tmp_path / name / "run" / "metrics.json").read_text())
+        assert set(doc["residual_error"]["translation_error_cm"]) == objects
+        assert all(v is not None and v >= 0 for v in doc["residual_error"]["size_error_cm"].values())
+        if name == "gt":  # no rotation: no ADD(-S)
+            assert results["test"] == {} and "add_s" not in doc
+        else:
+            assert set(results["test"]["add_s"]) == objects and doc["add_s"] == results["test"]["add_s"]

@@ -172,7 +172,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         print("\n" + model.format_results("test"))
         if from_parts and not cfg.train:  # the tested combination, as one checkpoint
             tested = str(Path(cfg.callbacks.model_checkpoint.dirpath) / COMBINED_CHECKPOINT)
-            trainer.save_checkpoint(tested)
+            trainer.save_checkpoint(tested, weights_only=False)  # with the callbacks: the description
             print(f"wrote {tested}")
         if trainer.is_global_zero:
             resolved = {key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
