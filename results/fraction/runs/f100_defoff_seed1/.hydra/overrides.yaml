@@ -1,0 +1,6 @@
+- data.train_fraction=1.0
+- data.augment.deform=False
+- +experiment=data_fraction
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=1

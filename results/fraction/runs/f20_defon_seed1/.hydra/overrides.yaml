@@ -1,0 +1,6 @@
+- data.train_fraction=0.2
+- data.augment.deform=True
+- +experiment=data_fraction
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=1
