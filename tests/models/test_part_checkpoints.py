@@ -141,3 +141,17 @@ def test_a_part_checkpoint_of_the_wrong_kind_classes_or_settings_is_refused(conf
     assert module.load_part_checkpoints(renumbered) == ["residual"]  # the same classes
     with pytest.raises(CheckpointError, match=r"named.ckpt: trained on the classes \['bottle'"):
         module.load_part_checkpoints(nocs)
+
+
+def test_the_residual_stage_refuses_a_shape_checkpoint_with_another_head_point_count(configs, tmp_path):
+    """Stage 2 must train on the head points the combined network will give it."""
+    shape_ckpt = save(tmp_path / "shape.ckpt", instantiate(configs["pose"], _convert_="all"), "pose",
+                      configs["pose"])
+    matching = instantiate({**configs["residual"], "shape_ckpt": str(shape_ckpt)}, _convert_="all")
+    matching.setup("fit")
+    assert matching.shape_network is not None
+    other = dict(configs["residual"], net={**configs["residual"]["net"],
+                                           "num_head_points": configs["pose"]["net"]["num_head_points"] // 2})
+    module = instantiate({**other, "shape_ckpt": str(shape_ckpt)}, _convert_="all")
+    with pytest.raises(CheckpointError, match="head points"):
+        module.setup("fit")

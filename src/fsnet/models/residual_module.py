@@ -117,6 +117,11 @@ class ResidualModule(PoseModule):
         if tuple(shape.classes.ids) != tuple(self.classes.ids):
             raise CheckpointError(f"{self.hparams.shape_ckpt}: the shape network was trained on the classes "
                                   f"{list(shape.classes.names)}, the data has {list(self.classes.names)}")
+        # The combined network feeds the residual part the shape part's head points: train on the same count.
+        if shape.module.net.num_head_points != self.net.num_head_points:
+            raise CheckpointError(f"{self.hparams.shape_ckpt}: the shape network selects "
+                                  f"{shape.module.net.num_head_points} head points, the residual network "
+                                  f"{self.net.num_head_points} (set model.net.num_head_points to match)")
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """The residual outputs (``translation``, ``size_residual``, ...) and, with a shape network, its
