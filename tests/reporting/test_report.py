@@ -15,7 +15,7 @@ from fsnet.reporting.ablation import ABLATION_ROWS
 from fsnet.reporting.collect import collect_runs
 from fsnet.reporting.fraction import fraction_table
 from fsnet.reporting.reconstruction import reconstruction_table
-from fsnet.reporting.tables import ablation_table, runs_table, to_csv, to_latex, to_markdown
+from fsnet.reporting.tables import ablation_table, experiments_table, runs_table, to_csv, to_latex, to_markdown
 
 SWITCHES = {"g2l": (0, 1, 0, 0), "med4": (1, 0, 1, 1), "med5": (1, 1, 1, 1)}
 
@@ -126,3 +126,20 @@ def test_reconstruction_layout_has_a_column_per_class_and_a_row_per_experiment(t
     assert "10^-3 m^2" in capsys.readouterr().out
     rows = list(csv.DictReader(io.StringIO((out / "reconstruction.csv").read_text())))
     assert rows[1]["mean mean"] == "2.50" and rows[0]["mean std"] == ""
+
+
+def test_experiments_layout_compares_any_experiments_with_their_residual_errors(tmp_path):
+    for name, experiment, seed, r10, t_error in (("0", "two_stage", 1, 0.2, 3.0), ("1", "two_stage", 2, 0.4, 5.0),
+                                                 ("2", "med5", 1, 0.3, None)):
+        run = write_run(tmp_path, name, experiment, seed, 0.5, r10)
+        if t_error is not None:
+            doc = json.loads((run / "metrics.json").read_text())
+            doc["residual_error"] = {"translation_error_cm": {"mug": t_error, "mean": t_error},
+                                     "size_error_cm": {"mug": 1.0, "mean": 1.0}}
+            (run / "metrics.json").write_text(json.dumps(doc))
+    table = experiments_table(collect_runs([tmp_path]))
+    assert table.header[-3:] == ("t error cm", "size error cm", "runs")
+    assert [row[0] for row in table.rows] == ["Med5", "two_stage"]  # ablation rows first
+    med5, two_stage = table.rows
+    assert med5[5] == "30.0" and med5[-3:] == ("-", "-", "1")  # 10deg10cm; no residual errors recorded
+    assert two_stage[5] == "30.0 ± 14.1" and two_stage[-3:] == ("4.0 ± 1.4", "1.0 ± 0.0", "2")

@@ -4,6 +4,7 @@ Examples::
 
     fsnet-report logs/med5/multiruns/2026-12-18_10-00-00 --layout ablation --out results/ablation
     fsnet-report logs/data_fraction --layout fraction --metric exact --out results/fraction
+    fsnet-report logs/two_stage --layout experiments --out results/two_stage
     fsnet-report logs/ablation --layout reconstruction --out results/reconstruction
     fsnet-report logs --layout runs --out /tmp/runs
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 from fsnet.utils.atomic import atomic_write_bytes
 
-LAYOUTS = ("ablation", "fraction", "reconstruction", "runs")
+LAYOUTS = ("ablation", "experiments", "fraction", "reconstruction", "runs")
 METRIC_MODES = ("exact", "nocs_legacy")
 
 
@@ -37,13 +38,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fsnet.reporting.collect import collect_runs
     from fsnet.reporting.fraction import fraction_figure, fraction_table
     from fsnet.reporting.reconstruction import reconstruction_table
-    from fsnet.reporting.tables import ablation_table, runs_table, to_csv, to_latex, to_markdown
+    from fsnet.reporting.tables import (
+        ablation_table,
+        experiments_table,
+        runs_table,
+        to_csv,
+        to_latex,
+        to_markdown,
+    )
 
     args = build_parser().parse_args(argv)
     try:
         runs = collect_runs(args.logdirs)
-        table = {"ablation": ablation_table, "fraction": fraction_table, "reconstruction": reconstruction_table,
-                 "runs": runs_table}[args.layout](
+        table = {"ablation": ablation_table, "experiments": experiments_table, "fraction": fraction_table,
+                 "reconstruction": reconstruction_table, "runs": runs_table}[args.layout](
             runs, args.metric)
         if not table.rows:
             raise ValueError(f"none of the {len(runs)} runs found fits the {args.layout} layout")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 SWITCHES: tuple[str, ...] = ("3DGC", "DEF", "OPR", "DR")
@@ -19,3 +19,9 @@ def ablation_switches(cfg: Mapping[str, Any]) -> dict[str, bool]:
     augment = cfg["data"].get("augment") or {}
     return {"3DGC": net.get("encoder") == "3dgc", "DEF": bool(augment.get("deform", True)),
             "OPR": float(loss.get("rec", 0.0)) > 0, "DR": net.get("rotation_head") == "decoupled"}
+
+
+def experiment_order(names: Iterable[str]) -> list[str]:
+    """Experiment names for rows: the ablation rows first in the paper's order, then the others by name."""
+    names = set(names)
+    return [name for name in ABLATION_ROWS if name in names] + sorted(names - set(ABLATION_ROWS))

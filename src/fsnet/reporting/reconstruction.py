@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from fsnet.reporting.ablation import ABLATION_ROWS
+from fsnet.reporting.ablation import ABLATION_ROWS, experiment_order
 from fsnet.reporting.collect import RunResult
 from fsnet.reporting.tables import Cell, Table
 
@@ -31,10 +31,9 @@ def reconstruction_table(runs: Sequence[RunResult], iou_mode: str = "exact") -> 
             continue
         groups.setdefault(r.experiment, []).append(r)
         classes += [name for name in errors if name != MEAN_KEY and name not in classes]
-    order = [name for name in ABLATION_ROWS if name in groups] + sorted(set(groups) - set(ABLATION_ROWS))
     header = ("experiment", *classes, MEAN_KEY, "runs")
     rows, cells = [], []
-    for name in order:
+    for name in experiment_order(groups):
         group = groups[name]
         values = [Cell(tuple(v for r in group if (v := r.metrics["reconstruction"].get(key)) is not None))
                   for key in (*classes, MEAN_KEY)]

@@ -12,7 +12,7 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fsnet.reporting.ablation import ABLATION_ROWS, SWITCHES
+from fsnet.reporting.ablation import ABLATION_ROWS, SWITCHES, experiment_order
 from fsnet.reporting.collect import RunResult
 
 ABLATION_METRICS: tuple[str, ...] = ("IoU50", "IoU75", "5deg5cm", "10deg5cm", "10deg10cm")
@@ -70,6 +70,35 @@ def ablation_table(runs: Sequence[RunResult], iou_mode: str = "exact") -> Table:
         rows.append((label, *("yes" if switches.get(s) else "no" for s in SWITCHES),
                      *(v.text() for v in values), str(len(group))))
         cells.append((None, *(None for _ in SWITCHES), *values, None))
+    return Table(header, tuple(rows), tuple(cells))
+
+
+RESIDUAL_METRICS: dict[str, str] = {"translation_error_cm": "t error cm", "size_error_cm": "size error cm"}
+"""``metrics.json``'s ``"residual_error"`` entries (mean over classes, cm) and their column names."""
+
+
+def residual_cell(runs: Sequence[RunResult], key: str) -> Cell:
+    """The runs' mean residual error ``key`` of :data:`RESIDUAL_METRICS` in cm (runs without it are left out)."""
+    return Cell(tuple(v for r in runs
+                      if (v := ((r.metrics.get("residual_error") or {}).get(key) or {}).get("mean")) is not None))
+
+
+def experiments_table(runs: Sequence[RunResult], iou_mode: str = "exact") -> Table:
+    """One row per experiment (``task_name``) of pose runs, mean ± std over its runs: the ablation metrics and the
+    translation and size errors; the ablation rows first in the paper's order, then the others by name. For
+    comparisons outside the paper's table (e.g. ``two_stage`` against ``med5``)."""
+    groups: dict[str, list[RunResult]] = {}
+    for r in runs:
+        if "pose" in r.metrics:
+            groups.setdefault(r.experiment, []).append(r)
+    header = ("experiment", *ABLATION_METRICS, *RESIDUAL_METRICS.values(), "runs")
+    rows, cells = [], []
+    for name in experiment_order(groups):
+        group = groups[name]
+        values = [cell(group, iou_mode, key) for key in ABLATION_METRICS]
+        values += [residual_cell(group, key) for key in RESIDUAL_METRICS]
+        rows.append((ABLATION_ROWS.get(name, name), *(v.text() for v in values), str(len(group))))
+        cells.append((None, *values, None))
     return Table(header, tuple(rows), tuple(cells))
 
 
