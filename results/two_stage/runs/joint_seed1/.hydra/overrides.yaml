@@ -1,0 +1,6 @@
+- +experiment=med5
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=1
+- train=false
+- ckpt_path=/work/runs/logs/ablation/6/checkpoints/epoch_005.ckpt

@@ -1,0 +1,6 @@
+- +experiment=med5
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2
+- train=false
+- ckpt_path=/work/runs/logs/ablation_seed2/1/checkpoints/epoch_004.ckpt

@@ -1,0 +1,5 @@
+- +experiment=residual
+- model=residual_cpu
+- +schedule=demo_cpu
+- seed=1
+- model.shape_ckpt=/work/runs/logs/two_stage/seed1/shape/checkpoints/last.ckpt

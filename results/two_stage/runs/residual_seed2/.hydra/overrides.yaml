@@ -1,0 +1,5 @@
+- +experiment=residual
+- model=residual_cpu
+- +schedule=demo_cpu
+- seed=2
+- model.shape_ckpt=/work/runs/logs/two_stage/seed2/shape/checkpoints/last.ckpt

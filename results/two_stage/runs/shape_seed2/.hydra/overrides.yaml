@@ -1,0 +1,4 @@
+- +experiment=shape
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2

@@ -1,0 +1,8 @@
+- +experiment=med5
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=1
+- task_name=two_stage
+- train=false
+- model.shape_ckpt=/work/runs/logs/two_stage/seed1/shape/checkpoints/last.ckpt
+- model.residual_ckpt=/work/runs/logs/two_stage/seed1/residual/checkpoints/last.ckpt

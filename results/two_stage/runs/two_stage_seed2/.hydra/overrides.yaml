@@ -1,0 +1,8 @@
+- +experiment=med5
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2
+- task_name=two_stage
+- train=false
+- model.shape_ckpt=/work/runs/logs/two_stage/seed2/shape/checkpoints/last.ckpt
+- model.residual_ckpt=/work/runs/logs/two_stage/seed2/residual/checkpoints/last.ckpt
