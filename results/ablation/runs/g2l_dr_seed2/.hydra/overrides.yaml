@@ -1,0 +1,4 @@
+- +experiment=g2l_dr
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2

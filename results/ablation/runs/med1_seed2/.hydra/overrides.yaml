@@ -1,0 +1,4 @@
+- +experiment=med1
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2

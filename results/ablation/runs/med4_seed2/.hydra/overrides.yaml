@@ -1,0 +1,4 @@
+- +experiment=med4
+- model=fsnet_cpu
+- +schedule=demo_cpu
+- seed=2
