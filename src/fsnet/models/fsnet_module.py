@@ -105,21 +105,10 @@ class FSNetModule(PoseModule):
         return loaded
 
     # -------------------------------------------------------------------------------------- training
-    def _step(self, batch: Mapping[str, Any], stage: str) -> tuple[torch.Tensor | None, dict | None]:
-        self.dropped[stage] += int(batch.get("dropped", 0))
-        n = len(batch["category"])
-        if n == 0:  # every sample of the batch had too few object points
-            return None, None
-        outputs = self(batch)
-        terms = self.loss(outputs, batch, symmetries=self.symmetry_groups(batch["category"]))
-        for name in (*LOSS_TERMS, "total"):
-            self.log(f"{stage}/loss_{name}", terms[name], batch_size=n, on_step=stage == "train",
-                     on_epoch=True, prog_bar=name == "total", sync_dist=stage != "train")
-        return terms["total"], outputs
+    LOSS_NAMES: ClassVar[tuple[str, ...]] = LOSS_TERMS
 
-    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
-        loss, _ = self._step(batch, "train")
-        return loss
+    def loss_terms(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        return self.loss(outputs, batch, symmetries=self.symmetry_groups(batch["category"]))
 
     # ----------------------------------------------------------------------------------- evaluation
     def _eval_step(self, batch: Mapping[str, Any], batch_idx: int, stage: str) -> None:

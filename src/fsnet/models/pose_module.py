@@ -39,8 +39,9 @@ class PoseModule(L.LightningModule):
     """The evaluation half of a pose LightningModule. The classes (names, ids, symmetries) are the DataModule's
     ``classes`` (:class:`ObjectClasses`; the NOCS categories without a DataModule, or a checkpoint's).
 
-    Subclasses hold the network as ``net`` (with ``num_categories``), implement ``forward(batch)``, ``poses`` and
-    ``_eval_step`` (which calls :meth:`evaluate`), and say with :attr:`has_rotation` whether they predict rotations.
+    Subclasses hold the network as ``net`` (with ``num_categories``), implement ``forward(batch)``,
+    :meth:`loss_terms` (naming its terms in :attr:`LOSS_NAMES`), ``poses`` and ``_eval_step`` (which calls
+    :meth:`_step` and :meth:`evaluate`), and say with :attr:`has_rotation` whether they predict rotations.
 
     Args:
         optimizer: partial optimizer (``params`` missing), e.g. Adam lr 1e-3.
@@ -50,6 +51,9 @@ class PoseModule(L.LightningModule):
     CHECKPOINT_ARGUMENTS: ClassVar[dict[str, str]] = {}
     """The constructor arguments that name checkpoints -> the kind each must be (:mod:`fsnet.inference.checkpoint`);
     ``fsnet-train`` checks them before anything is built."""
+
+    LOSS_NAMES: ClassVar[tuple[str, ...]] = ()
+    """The weighted terms :meth:`loss_terms` returns besides ``total`` (each logged as ``<stage>/loss_<name>``)."""
 
     def __init__(self, optimizer: Callable, scheduler: Callable | None = None) -> None:
         super().__init__()
@@ -115,6 +119,28 @@ class PoseModule(L.LightningModule):
     def poses(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """``R (B, 3, 3)``, ``T (B, 3)`` metres and ``size (B, 3)`` metres from a batch's network outputs."""
         raise NotImplementedError
+
+    def loss_terms(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The loss of a batch: ``total`` and the terms of :attr:`LOSS_NAMES` (scalars)."""
+        raise NotImplementedError
+
+    # -------------------------------------------------------------------------------------- training
+    def _step(self, batch: Mapping[str, Any], stage: str) -> tuple[torch.Tensor | None, dict | None]:
+        """Forward and loss of a batch, logged; ``(None, None)`` for a batch left empty by dropped samples."""
+        self.dropped[stage] += int(batch.get("dropped", 0))
+        n = len(batch["category"])
+        if n == 0:  # every sample of the batch had too few object points
+            return None, None
+        outputs = self(batch)
+        terms = self.loss_terms(outputs, batch)
+        for name in (*self.LOSS_NAMES, "total"):
+            self.log(f"{stage}/loss_{name}", terms[name], batch_size=n, on_step=stage == "train",
+                     on_epoch=True, prog_bar=name == "total", sync_dist=stage != "train")
+        return terms["total"], outputs
+
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
+        loss, _ = self._step(batch, "train")
+        return loss
 
     def _log_dropped(self, stage: str) -> None:
         self.log(f"{stage}/dropped_samples", float(self.dropped[stage]), reduce_fx="sum", sync_dist=True)

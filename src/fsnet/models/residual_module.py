@@ -138,21 +138,10 @@ class ResidualModule(PoseModule):
         return outputs if shape is None else {**shape, **outputs}
 
     # -------------------------------------------------------------------------------------- training
-    def _step(self, batch: Mapping[str, Any], stage: str) -> tuple[torch.Tensor | None, dict | None]:
-        self.dropped[stage] += int(batch.get("dropped", 0))
-        n = len(batch["category"])
-        if n == 0:  # every sample of the batch had too few object points
-            return None, None
-        outputs = self(batch)
-        terms = self.loss(outputs, batch)
-        for name in (*RESIDUAL_TERMS, "total"):
-            self.log(f"{stage}/loss_{name}", terms[name], batch_size=n, on_step=stage == "train",
-                     on_epoch=True, prog_bar=name == "total", sync_dist=stage != "train")
-        return terms["total"], outputs
+    LOSS_NAMES: ClassVar[tuple[str, ...]] = RESIDUAL_TERMS
 
-    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
-        loss, _ = self._step(batch, "train")
-        return loss
+    def loss_terms(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        return self.loss(outputs, batch)
 
     def _eval_step(self, batch: Mapping[str, Any], batch_idx: int, stage: str) -> None:
         _, outputs = self._step(batch, stage)
