@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from fsnet.metrics.per_class_mean import per_class_means
 from fsnet.ops.chamfer import chamfer_distance
 
 REPORT_SCALE = 1e3
@@ -54,9 +55,4 @@ class ReconstructionError(Metric):
 
     def compute(self) -> dict[str, float | None]:
         """``{class name: mean x 1000 or None (no object), "mean": mean of the classes present}``."""
-        out: dict[str, float | None] = {}
-        for i, name in enumerate(self.class_names):
-            out[name] = float(self.total[i] / self.count[i] * REPORT_SCALE) if self.count[i] > 0 else None
-        present = [v for v in out.values() if v is not None]
-        out["mean"] = sum(present) / len(present) if present else None
-        return out
+        return per_class_means(self.total, self.count, self.class_names, REPORT_SCALE)

@@ -13,11 +13,10 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from fsnet.geometry.pose_error import translation_error_cm
+from fsnet.metrics.per_class_mean import per_class_means
 
 QUANTITIES: tuple[str, ...] = ("translation_error_cm", "size_error_cm")
 """The reported errors, in the order of :meth:`ResidualError.compute`."""
-MEAN = "mean"
-"""The key of the mean over the classes present."""
 
 
 class ResidualError(Metric):
@@ -53,12 +52,5 @@ class ResidualError(Metric):
 
     def compute(self) -> dict[str, dict[str, float | None]]:
         """``{quantity: {class name: mean cm or None (no object), "mean": mean of the classes present}}``."""
-        out: dict[str, dict[str, float | None]] = {}
-        for q, quantity in enumerate(QUANTITIES):
-            row: dict[str, float | None] = {
-                name: float(self.total[q, i] / self.count[i]) if self.count[i] > 0 else None
-                for i, name in enumerate(self.class_names)}
-            present = [v for v in row.values() if v is not None]
-            row[MEAN] = sum(present) / len(present) if present else None
-            out[quantity] = row
-        return out
+        return {quantity: per_class_means(self.total[q], self.count, self.class_names)
+                for q, quantity in enumerate(QUANTITIES)}

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from fsnet.metrics.per_class_mean import MEAN
 from fsnet.reporting.ablation import ABLATION_ROWS, experiment_order
 from fsnet.reporting.collect import RunResult
 from fsnet.reporting.tables import Cell, Table
-
-MEAN_KEY = "mean"
-"""The key of the mean over classes in ``metrics.json``'s ``"reconstruction"`` (the other keys are classes)."""
 
 
 def reconstruction_table(runs: Sequence[RunResult], iou_mode: str = "exact") -> Table:
@@ -30,13 +28,13 @@ def reconstruction_table(runs: Sequence[RunResult], iou_mode: str = "exact") -> 
         if not errors:
             continue
         groups.setdefault(r.experiment, []).append(r)
-        classes += [name for name in errors if name != MEAN_KEY and name not in classes]
-    header = ("experiment", *classes, MEAN_KEY, "runs")
+        classes += [name for name in errors if name != MEAN and name not in classes]
+    header = ("experiment", *classes, MEAN, "runs")
     rows, cells = [], []
     for name in experiment_order(groups):
         group = groups[name]
         values = [Cell(tuple(v for r in group if (v := r.metrics["reconstruction"].get(key)) is not None))
-                  for key in (*classes, MEAN_KEY)]
+                  for key in (*classes, MEAN)]
         rows.append((ABLATION_ROWS.get(name, name), *(v.text(digits=2) for v in values), str(len(group))))
         cells.append((None, *values, None))
     return Table(header, tuple(rows), tuple(cells))
