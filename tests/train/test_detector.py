@@ -108,7 +108,7 @@ def test_tiny_detector_learns_anchors_and_its_detections_feed_the_pose_network(d
     assert sorted(parse_detections([d for batch in predicted for d in batch]), key=key) == sorted(detections, key=key)
     # Hand-over: the pose pipeline's test split reads them.
     GlobalHydra.instance().clear()
-    from conftest import tiny_overrides
+    from tiny_runs import tiny_overrides
 
     def pose_cfg(*extra: str):
         GlobalHydra.instance().clear()
@@ -148,7 +148,7 @@ def test_two_process_ddp_gathers_every_test_frames_detections(detector_cfg, tmp_
 
 
 def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
-    from conftest import detector_overrides, train_and_read_tensorboard
+    from tiny_runs import detector_overrides, train_and_read_tensorboard
 
     overrides = [o for o in detector_overrides(tiny_root, tmp_path) if o != "~logger.tensorboard"]
     tags = train_and_read_tensorboard(

@@ -9,10 +9,10 @@ import torch
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from conftest import detector_overrides, tiny_overrides
 from fsnet.cli.train import train
 from fsnet.formats.detections import load_detections
 from fsnet.utils.config import compose_config
+from tiny_runs import detector_overrides, tiny_overrides
 
 
 def compose(overrides, root, out, *extra):

@@ -43,7 +43,7 @@ def test_a_run_writes_metrics_json_that_matches_its_test(make_cfg, tmp_path):
 
 
 def test_a_submitit_local_sweep_reaches_fsnet_report(tiny_root, tmp_path):
-    from conftest import tiny_overrides
+    from tiny_runs import tiny_overrides
 
     overrides = [o for o in tiny_overrides(tiny_root, tmp_path / "logs") if o != "hydra.job.chdir=false"]
     proc = subprocess.run([sys.executable, "-m", "fsnet.cli.train", "-m", "hydra/launcher=submitit_local",

@@ -15,9 +15,9 @@ import lightning as L
 import pytest
 import torch
 
-from conftest import tiny_overrides
 from fsnet.callbacks.signal_stop import SignalStop, StoppedBySignal
 from fsnet.cli.train import train
+from tiny_runs import tiny_overrides
 
 SHORT = ("+experiment=med5", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
          "trainer.num_sanity_val_steps=0")

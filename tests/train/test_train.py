@@ -255,7 +255,7 @@ def test_train_generates_missing_synthetic_data_and_says_so(tmp_path: Path):
 
 
 def test_validation_pictures_reach_tensorboard(tiny_root, tmp_path):
-    from conftest import tiny_overrides, train_and_read_tensorboard
+    from tiny_runs import tiny_overrides, train_and_read_tensorboard
 
     kept = {"~logger.tensorboard", "~callbacks.pose_images"}
     overrides = [o for o in tiny_overrides(tiny_root, tmp_path) if o not in kept]

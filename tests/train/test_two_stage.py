@@ -35,7 +35,7 @@ def test_each_residual_model_config_is_the_residual_part_of_its_fsnet_config(res
 def stage_overrides(root, out, *extra: str) -> list[str]:
     """The tiny run's overrides (tests/train/conftest.py) with the model config and checkpoint selection the
     stage's experiment and ``extra`` give, not model=fsnet_tiny and monitor=null."""
-    from conftest import tiny_overrides
+    from tiny_runs import tiny_overrides
 
     own = {"model=fsnet_tiny", "callbacks.model_checkpoint.monitor=null"}
     return [o for o in tiny_overrides(root, out) if o not in own] + list(extra)
@@ -44,9 +44,9 @@ def stage_overrides(root, out, *extra: str) -> list[str]:
 @pytest.fixture()
 def stage_cfg(tiny_root, tmp_path):
     """``make(name, *overrides)``: a tiny run's config with its own model=, outputs under ``tmp_path / name``."""
-    from conftest import _composer
+    from tiny_runs import composer
 
-    yield lambda name, *extra: _composer(stage_overrides, tiny_root, tmp_path / name)(*extra)
+    yield lambda name, *extra: composer(stage_overrides, tiny_root, tmp_path / name)(*extra)
     GlobalHydra.instance().clear()
 
 
