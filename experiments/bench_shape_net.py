@@ -116,7 +116,7 @@ def straightforward_forward(
     seg_logits, recon = model.seg_head.forward_dense(
         torch.cat([dense, glob, one_hot.unsqueeze(1).expand(b, n, -1)], -1)
     )
-    mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits)
+    mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits, model.seg_threshold)
     head = head_points(points, mask, model.num_head_points, model.training, generator)
     x = torch.cat([gather_points(dense, head.index), one_hot.unsqueeze(1).expand(b, head.index.shape[1], -1)], -1)
     out = {"seg_logits": seg_logits, "recon": recon}

@@ -31,6 +31,7 @@ from omegaconf import OmegaConf
 
 from fsnet.cli.train import datamodule_config
 from fsnet.models.fsnet_module import FSNetModule
+from fsnet.reporting.run_metrics import tested_checkpoint
 
 
 def epoch_scores(run: Path) -> list[float]:
@@ -44,18 +45,6 @@ def epoch_scores(run: Path) -> list[float]:
         if "val/score" in acc.Tags()["scalars"]:
             scores.extend((e.step, e.value) for e in acc.Scalars("val/score"))
     return [v for _, v in sorted(scores)]
-
-
-def tested_checkpoint(run: Path) -> Path:
-    """The checkpoint the run tested (``metrics.json``'s ``run.checkpoint_tested``), else ``last.ckpt``."""
-    import json
-
-    metrics = run / "metrics.json"
-    if metrics.is_file():
-        tested = json.loads(metrics.read_text()).get("run", {}).get("checkpoint_tested")
-        if tested and Path(tested).is_file():
-            return Path(tested)
-    return run / "checkpoints" / "last.ckpt"
 
 
 def sampling_scores(run: Path, frames: list[int], seeds: int) -> tuple[int, dict[int, list[float]]]:

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fsnet.geometry.boxes import box_corners
-from fsnet.models.components.fsnet_net import FSNet, count_parameters, select_head_points
+from fsnet.models.components.fsnet_net import FSNet, count_parameters, predicted_object_mask, select_head_points
 from fsnet.models.components.rotation_heads import box_corner_targets, rotation_from_box_corners
 
 N = 256
@@ -223,6 +223,33 @@ def test_predicted_mask_used_without_ground_truth(tiny_model):
     assert torch.equal(out["head_mask"], expect)
     w = expect.double().unsqueeze(-1)
     assert torch.allclose(out["centroid"], (pts * w).sum(1) / w.sum(1))
+
+
+def test_segmentation_threshold_is_an_object_probability():
+    logits = torch.tensor([[[0.0, 0.0], [0.0, 1e-6], [1.0, 0.0], [0.0, 1.0], [0.0, 2.0]]])
+    assert predicted_object_mask(logits).tolist() == [[False, True, False, True, True]]  # 0.5: object > background
+    p = torch.softmax(logits, -1)[..., 1]
+    for t in (0.3, 0.6, 0.8, 0.9):
+        assert torch.equal(predicted_object_mask(logits, t), p > t)
+    for bad in (0.0, 1.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="segmentation threshold"):
+            predicted_object_mask(logits, bad)
+
+
+def test_a_higher_segmentation_threshold_gives_the_heads_fewer_points(tiny_model, tiny_fsnet):
+    model = tiny_model().eval()
+    pts, cat, _ = _inputs(seed=8)
+    probs = torch.softmax(model(pts, cat)["seg_logits"], -1)[..., 1]
+    low, high = (float(q) for q in torch.quantile(probs.flatten().float(), torch.tensor([0.25, 0.75])))
+    masks = {}
+    for t in (low, high):  # an untrained network's probabilities: thresholds inside their range
+        model.seg_threshold = t
+        masks[t] = model(pts, cat)["head_mask"]
+        assert torch.equal(masks[t], (probs > t) | ~(probs > t).any(dim=1, keepdim=True))
+    assert (probs > high).any(dim=1).all()  # no row falls back to all points, so the masks nest
+    assert (masks[high] & ~masks[low]).sum() == 0 and masks[high].sum() < masks[low].sum()
+    with pytest.raises(ValueError, match="segmentation threshold"):
+        tiny_fsnet(seg_threshold=1.0)
 
 
 # ---------------------------------------------------------------------------------------- selection

@@ -155,3 +155,14 @@ def test_the_residual_stage_refuses_a_shape_checkpoint_with_another_head_point_c
     module = instantiate({**other, "shape_ckpt": str(shape_ckpt)}, _convert_="all")
     with pytest.raises(CheckpointError, match="head points"):
         module.setup("fit")
+
+
+def test_a_shape_checkpoint_with_another_segmentation_threshold_fits(configs, tmp_path):
+    # The threshold is a test-time choice (no weight depends on it): the network keeps its own.
+    strict = model_config("model=fsnet_tiny", "model.net.seg_threshold=0.8")
+    source = instantiate(strict, _convert_="all")
+    shape = save(tmp_path / "strict.ckpt", source, "pose", strict)
+    module = instantiate({**configs["pose"], "shape_ckpt": str(shape)}, _convert_="all")
+    assert module.load_part_checkpoints(ObjectClasses.nocs()) == ["shape"]
+    assert module.net.seg_threshold == 0.5 and source.net.seg_threshold == 0.8
+    assert all(torch.equal(module.net.encoder.state_dict()[k], v) for k, v in source.net.encoder.state_dict().items())

@@ -131,7 +131,7 @@ class ResidualModule(PoseModule):
         if self.hparams.shape_ckpt and (self.points_source == "shape" or not self.training):
             shape = self.load_shape_network()(batch)
         if self.points_source == "shape":
-            mask = predicted_object_mask(shape["seg_logits"])
+            mask = predicted_object_mask(shape["seg_logits"], self.shape_network.module.net.seg_threshold)
         else:
             mask = batch["labels"] == 1
         outputs = self.net(batch["points"], batch["category"], mask)

@@ -92,3 +92,17 @@ def write_run_metrics(output_dir: str | Path, document: Mapping[str, Any]) -> Pa
     path = Path(output_dir) / METRICS_FILE
     atomic_write_json(path, document)
     return path
+
+
+def tested_checkpoint(run_dir: str | Path) -> Path:
+    """The checkpoint a finished run tested (its ``metrics.json``'s ``run.checkpoint_tested``, when that file is
+    still there), else the run's ``checkpoints/last.ckpt``."""
+    import json
+
+    run_dir = Path(run_dir)
+    metrics = run_dir / METRICS_FILE
+    if metrics.is_file():
+        tested = json.loads(metrics.read_text()).get("run", {}).get("checkpoint_tested")
+        if tested and Path(tested).is_file():
+            return Path(tested)
+    return run_dir / "checkpoints" / "last.ckpt"

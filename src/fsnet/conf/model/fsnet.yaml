@@ -29,6 +29,7 @@ net:
   num_head_points: 1000
   metric_output_unit: 0.1   # metres per output unit of recon points and residuals (decimetres; 1: metres)
   rot_coords: false         # true: rotation decoders also see the centred, RMS-normalised point coordinates
+  seg_threshold: 0.5        # test time: object probability above which a point goes to the heads
   kernel_backend: auto      # fsnet.ops.backend: 3DGC neighbour max, kNN, nearest, heads' gathers: auto (compiled CPU
                             # kernels if they build) | native | torch
 

@@ -25,6 +25,7 @@ holds the straightforward formulation and the tests check that both give the sam
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any, ClassVar, NamedTuple
 
 import torch
@@ -84,9 +85,18 @@ def select_head_points(
     return order.gather(1, pos), mask
 
 
-def predicted_object_mask(seg_logits: Tensor) -> Tensor:
-    """(B, N) bool: the points the segmentation ``seg_logits`` (B, N, 2) calls object (object > background)."""
-    return seg_logits[..., 1] > seg_logits[..., 0]
+def check_seg_threshold(threshold: float) -> float:
+    """``threshold`` as a float when it is a probability strictly between 0 and 1, else ValueError."""
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"segmentation threshold: expected a probability in (0, 1), got {threshold}")
+    return float(threshold)
+
+
+def predicted_object_mask(seg_logits: Tensor, threshold: float = 0.5) -> Tensor:
+    """(B, N) bool: the points the segmentation ``seg_logits`` (B, N, 2) calls object: object probability (the
+    softmax of the two logits) above ``threshold``. At 0.5 that is object logit > background logit, exactly."""
+    margin = math.log(check_seg_threshold(threshold) / (1.0 - threshold))  # softmax p > t  <=>  l1 - l0 > logit(t)
+    return seg_logits[..., 1] - seg_logits[..., 0] > margin
 
 
 class HeadPoints(NamedTuple):
@@ -224,6 +234,9 @@ class FSNet(nn.Module):
             error from 17 % to 12 % (test split, ``experiments/pose_error_breakdown.py``).
         rot_coords: also give the rotation decoders the selected points' centred, RMS-normalised
             coordinates (not in the paper; see :class:`RotationHead`).
+        seg_threshold: object probability above which a point counts as object when the heads' points come
+            from the predicted segmentation (0.5: the more likely label). A test-time choice: it changes no
+            weight, so part checkpoints do not compare it.
         chunk_elems: working-set size of the 3DGC neighbour max (speed only; None: tuned default).
         kernel_backend: how the 3DGC neighbour max, kNN and nearest upsampling run (speed only): ``auto``
             (the compiled CPU kernels where they build, else torch ops), ``native``, ``torch``; see
@@ -269,6 +282,7 @@ class FSNet(nn.Module):
         num_head_points: int = 1000,
         metric_output_unit: float = 0.1,
         rot_coords: bool = False,
+        seg_threshold: float = 0.5,
         chunk_elems: int | None = None,
         kernel_backend: str = "auto",
     ):
@@ -281,7 +295,7 @@ class FSNet(nn.Module):
             "rot_widths": rot_widths, "rot_fc_width": rot_fc_width, "rot_dropout": rot_dropout,
             "res_widths": res_widths, "res_fc_widths": res_fc_widths, "res_dropout": res_dropout,
             "num_head_points": num_head_points, "metric_output_unit": metric_output_unit, "rot_coords": rot_coords,
-            "chunk_elems": chunk_elems, "kernel_backend": kernel_backend,
+            "seg_threshold": seg_threshold, "chunk_elems": chunk_elems, "kernel_backend": kernel_backend,
         })
         """The constructor's arguments (lists as tuples), what a part checkpoint is compared with."""
         if encoder not in ENCODERS:
@@ -291,6 +305,7 @@ class FSNet(nn.Module):
                 f"FSNet: bad num_categories={num_categories} or num_head_points={num_head_points}"
             )
         self.num_categories, self.num_head_points = num_categories, num_head_points
+        self.seg_threshold = check_seg_threshold(seg_threshold)
         self.inference_only = False  # True on fused_for_inference() copies
         self.encoder_kind, self.rotation_kind = encoder, rotation_head
         if encoder == "3dgc":
@@ -370,7 +385,7 @@ class FSNet(nn.Module):
         one_hot = self.one_hot(category, points.dtype)
         feats = self.encoder(points, generator)
         seg_logits, recon = self.seg_head(feats, one_hot)
-        mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits)
+        mask = object_mask if object_mask is not None else predicted_object_mask(seg_logits, self.seg_threshold)
         head = head_points(points, mask, self.num_head_points, self.training, generator)
         out = {"seg_logits": seg_logits, "recon": recon}
         out.update(self.rotation_head(feats, one_hot, head.index, head.centred))

@@ -1,0 +1,125 @@
+"""Test-time choices of a trained run, scored on its validation frames: the sphere radius and the segmentation
+threshold.
+
+Neither changes a weight, so one trained checkpoint answers both: the run's tested checkpoint is scored on the
+run's own validation frames (whole training scenes held out; never the test split) once per setting, varying one
+choice at a time around the run's values:
+
+- ``data.test_points.sphere_factor``: the radius of the 3D sphere cut around the object's centre, as a multiple of
+  the class's diameter (its mean-size box diagonal on NOCS data, the model's diameter on BOP data);
+- ``model.net.seg_threshold``: the object probability above which a point goes to the rotation and residual
+  heads (0.5: the more likely label).
+
+Each row gives ``val/score`` (what selects checkpoints: on NOCS data the mean of exact IoU50 and 10deg10cm over
+the classes, on BOP data the mean ADD(-S)), its parts and the mean translation error. The last line names the
+best setting of each choice and its score against the run's own setting as a ratio. A choice measured here goes
+into a config only when it wins beyond the validation noise (``experiments/val_noise.py`` measures that).
+
+Usage::
+
+    python experiments/test_time_sweep.py logs/med5/runs/<time>
+    python experiments/test_time_sweep.py RUN --sphere-factor 0.8 1.0 1.2 --seg-threshold 0.5 0.7 --out sweep.json
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as fsnet-train runs
+
+import argparse  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import lightning as L  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from fsnet.cli.train import datamodule_config  # noqa: E402
+from fsnet.inference.checkpoint import build_module, load_checkpoint  # noqa: E402
+from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
+from fsnet.utils.atomic import atomic_write_json  # noqa: E402
+
+CHOICES: dict[str, str] = {"sphere_factor": "data.test_points.sphere_factor",
+                           "seg_threshold": "model.net.seg_threshold"}
+"""The swept choices: the name used here and the config key it sets."""
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
+    ("ADD(-S)", "val/add_s/mean"), ("t err cm", "val/translation_error_cm/mean"))
+"""Printed columns: a header and the logged validation key (those the run's metric logs)."""
+RUN_CONFIG = Path(".hydra") / "config.yaml"
+"""The run's composed config, in its folder (Hydra writes it)."""
+
+
+def settings_to_try(run_values: dict[str, float], values: dict[str, list[float]]) -> list[dict[str, float]]:
+    """The run's own setting first, then each choice's other values with the rest at the run's values."""
+    rows = [dict(run_values)]
+    for name, options in values.items():
+        rows.extend({**run_values, name: v} for v in options if v != run_values[name])
+    return rows
+
+
+def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path, int, list[dict[str, float]]]:
+    """(checkpoint, validation frames, per setting the validation results) of the run's tested checkpoint: the
+    network as the (self-describing) checkpoint says, the data as the run's config says."""
+    cfg = OmegaConf.load(run / RUN_CONFIG)
+    checkpoint = tested_checkpoint(run)
+    module = build_module(load_checkpoint(checkpoint, "pose"))
+    results, frames = [], 0
+    for setting in settings:
+        data = datamodule_config(cfg)
+        data["test_points"] = {**data["test_points"], "sphere_factor": setting["sphere_factor"]}
+        data.update(num_workers=0, persistent_workers=False)
+        datamodule = instantiate(data, _convert_="all")
+        module.net.seg_threshold = float(setting["seg_threshold"])
+        trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                            enable_model_summary=False, accelerator="cpu", devices=1)
+        logged = trainer.validate(module, datamodule=datamodule, verbose=False)[0]
+        frames = len(datamodule.val_set.frames)
+        results.append({k: float(v) for k, v in logged.items()})
+    return checkpoint, frames, results
+
+
+def table(settings: list[dict[str, float]], results: list[dict[str, float]]) -> list[str]:
+    """The printed rows (percent; translation error in cm)."""
+    columns = [(h, k) for h, k in COLUMNS if any(k in r for r in results)]
+    lines = [" | ".join([*CHOICES, *(h for h, _ in columns)])]
+    for setting, result in zip(settings, results, strict=True):
+        cells = [f"{setting[name]:g}" for name in CHOICES]
+        cells += [f"{result[k]:.2f}" if k.endswith("_cm/mean") else f"{100 * result[k]:.1f}"
+                  for _, k in columns if k in result]
+        lines.append(" | ".join(cells))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="a finished fsnet-train pose run folder")
+    parser.add_argument("--sphere-factor", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.5])
+    parser.add_argument("--seg-threshold", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
+    parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+
+    cfg = OmegaConf.load(args.run / RUN_CONFIG)
+    run_values = {"sphere_factor": float(OmegaConf.select(cfg, CHOICES["sphere_factor"])),
+                  "seg_threshold": float(OmegaConf.select(cfg, CHOICES["seg_threshold"], default=0.5))}
+    settings = settings_to_try(run_values, {"sphere_factor": args.sphere_factor,
+                                            "seg_threshold": args.seg_threshold})
+    checkpoint, frames, results = validation_scores(args.run, settings)
+    print(f"{checkpoint}, {frames} validation frames (held-out training scenes)")
+    print("\n".join(table(settings, results)))
+    if args.out:
+        atomic_write_json(args.out, {"run": str(args.run), "checkpoint": str(checkpoint), "validation_frames": frames,
+                                     "choices": CHOICES, "rows": [{"setting": s, "validation": r}
+                                                                  for s, r in zip(settings, results, strict=True)]})
+    base = results[0]["val/score"]
+    best = []
+    for name in CHOICES:
+        rows = [(r["val/score"], s[name]) for s, r in zip(settings, results, strict=True)
+                if all(s[o] == run_values[o] for o in CHOICES if o != name)]
+        score, value = max(rows)
+        best.append(f"{name} {value:g}: {100 * score:.1f} ({score / max(base, 1e-9):.3f}x the run's)")
+    print(f"best on validation: {'; '.join(best)}")
+
+
+if __name__ == "__main__":
+    main()

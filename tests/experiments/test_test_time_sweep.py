@@ -1,0 +1,58 @@
+"""experiments/test_time_sweep.py: every setting reaches the validation it scores, and the rows are the run's
+setting first, then one choice varied at a time."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from tiny_runs import pose_config
+
+
+def _sweep():
+    path = Path(__file__).resolve().parents[2] / "experiments" / "test_time_sweep.py"
+    spec = importlib.util.spec_from_file_location("test_time_sweep", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_settings_vary_one_choice_at_a_time():
+    rows = _sweep().settings_to_try({"sphere_factor": 1.0, "seg_threshold": 0.5},
+                                    {"sphere_factor": [0.8, 1.0, 1.2], "seg_threshold": [0.5, 0.7]})
+    assert rows == [{"sphere_factor": 1.0, "seg_threshold": 0.5}, {"sphere_factor": 0.8, "seg_threshold": 0.5},
+                    {"sphere_factor": 1.2, "seg_threshold": 0.5}, {"sphere_factor": 1.0, "seg_threshold": 0.7}]
+
+
+def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_path, capsys, monkeypatch):
+    import fsnet.models.components.fsnet_net as fsnet_net
+    from fsnet.cli.train import train
+
+    cfg = pose_config(tiny_root, tmp_path, "test=false")
+    train(cfg)
+    GlobalHydra.instance().clear()
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir()
+    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")  # what the Hydra app writes
+    out = tmp_path / "sweep.json"
+    # The thresholds the network's mask is computed with (a briefly trained network's probabilities may sit on
+    # one side of both, so the scores need not differ).
+    thresholds, real = [], fsnet_net.predicted_object_mask
+    monkeypatch.setattr(fsnet_net, "predicted_object_mask",
+                        lambda logits, t=0.5: thresholds.append(t) or real(logits, t))
+    _sweep().main([str(run), "--sphere-factor", "0.3", "1.0", "--seg-threshold", "0.5", "0.95", "--out", str(out)])
+    doc = json.loads(out.read_text())
+    settings = [r["setting"] for r in doc["rows"]]
+    assert settings == [{"sphere_factor": 1.0, "seg_threshold": 0.5}, {"sphere_factor": 0.3, "seg_threshold": 0.5},
+                        {"sphere_factor": 1.0, "seg_threshold": 0.95}]
+    assert doc["validation_frames"] >= 2 and doc["checkpoint"].endswith("last.ckpt")
+    errors = [r["validation"]["val/translation_error_cm/mean"] for r in doc["rows"]]
+    assert errors[1] != errors[0]  # a smaller sphere: other points, other estimates
+    assert sorted(set(thresholds)) == [0.5, 0.95]
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert printed[1].startswith("sphere_factor | seg_threshold | score") and len(printed) == 6
+    assert printed[-1].startswith("best on validation: sphere_factor ")
