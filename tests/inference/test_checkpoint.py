@@ -138,3 +138,21 @@ def test_a_residual_checkpoint_is_no_pose_checkpoint_and_the_error_says_what_to_
                                               r"checkpoint"):
         PoseEstimator.from_checkpoints(pose=residual)
     assert load_checkpoint(residual, "residual").kind == "residual"
+
+
+def _with_model_setting(pose_ckpt, tmp_path, name, value):
+    """A copy of ``pose_ckpt`` whose description's model config also holds ``name: value``."""
+    content = torch.load(pose_ckpt, weights_only=True)
+    content[DESCRIPTION_KEY]["model"][name] = value
+    path = tmp_path / f"with_{name}.ckpt"
+    torch.save(content, path)
+    return path
+
+
+def test_a_retired_model_setting_of_an_earlier_version_is_left_out(pose_ckpt, tmp_path):
+    # Checkpoints written before model.vis_objects moved to the picture callback hold it.
+    old = build_module(load_checkpoint(_with_model_setting(pose_ckpt, tmp_path, "vis_objects", 8), "pose"))
+    assert isinstance(old, FSNetModule)
+    with pytest.raises(CheckpointError, match=r"with_bogus.ckpt: its model description does not build \(TypeError: "
+                                              r".*unexpected keyword argument 'bogus'"):
+        build_module(load_checkpoint(_with_model_setting(pose_ckpt, tmp_path, "bogus", 1), "pose"))

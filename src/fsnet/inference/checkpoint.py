@@ -51,6 +51,11 @@ KIND_HINTS: dict[tuple[str, str], str] = {
                           "model.shape_ckpt=SHAPE.ckpt model.residual_ckpt=RESIDUAL.ckpt train=false",
 }
 """What to do with a checkpoint of kind ``[0]`` where one of kind ``[1]`` is expected (appended to the error)."""
+RETIRED_MODEL_SETTINGS: dict[str, str] = {
+    "vis_objects": "how many objects the validation pictures draw (callbacks.pose_images.num_objects since)",
+}
+"""Model settings that descriptions of earlier fsnet versions hold and the modules no longer take, none of which
+changes what the network computes (each with what it was): left out when a described module is built."""
 
 
 class CheckpointError(ValueError):
@@ -242,11 +247,14 @@ def build_module(checkpoint: CheckpointContents) -> Any:
     """
     from hydra.utils import instantiate
 
+    model = {k: v for k, v in checkpoint.model.items() if k not in RETIRED_MODEL_SETTINGS}
     try:
-        module = instantiate(checkpoint.model, _convert_="all")
+        module = instantiate(model, _convert_="all")
     except Exception as err:  # noqa: BLE001 - the description is the file's, so is the error
+        cause = err.__cause__ or err  # Hydra's own message only names the target; its cause says what failed
+        first = str(cause).splitlines()[0] if str(cause) else ""
         raise CheckpointError(f"{checkpoint.path}: its model description does not build "
-                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+                              f"({type(cause).__name__}: {first})") from None
     classes = checkpoint.data.get("classes")
     if classes is not None:
         try:
