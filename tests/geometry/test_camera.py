@@ -89,6 +89,17 @@ def test_depth_to_points_skips_invalid_float_depth():
     assert pix.tolist() == [[0, 0]] and pts.shape == (1, 3)
 
 
+def test_depth_to_points_general_intrinsics_against_matrix_inverse():
+    # A skewed K: every entry of K^-1 matters, so a swapped row/col term shows.
+    K = torch.tensor([[520.0, 3.5, 310.0], [0.0, 505.0, 250.0], [0.0, 0.0, 1.0]], dtype=F64)
+    rng = np.random.default_rng(3)
+    depth = rng.integers(0, 2500, size=(9, 11)).astype(np.uint16)
+    points, pixels = depth_to_points(depth, K)
+    uv1 = torch.stack([pixels[:, 1].double(), pixels[:, 0].double(), torch.ones(len(pixels), dtype=F64)], -1)
+    z = torch.from_numpy(depth[pixels[:, 0].numpy(), pixels[:, 1].numpy()] * 1e-3)
+    assert torch.allclose(points, torch.linalg.solve(K, uv1.T).T * z[:, None], atol=1e-12)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_round_trip_depth_to_points_and_projection(dtype):
     rng = np.random.default_rng(1)
@@ -130,6 +141,8 @@ def test_camera_errors():
         depth_to_points(np.zeros((2, 3, 3), dtype=np.uint16), K)
     with pytest.raises(ValueError, match="depth: expected a numpy array or torch tensor"):
         depth_to_points([[1, 2]], K)
+    with pytest.raises(ValueError, match="depth: expected an integer or floating depth map"):
+        depth_to_points(np.ones((2, 3), dtype=bool), K)
     with pytest.raises(ValueError, match=r"mask: expected shape \(2, 3\)"):
         depth_to_points(np.ones((2, 3), dtype=np.uint16), K, mask=np.ones((3, 2), dtype=bool))
     with pytest.raises(ValueError, match="mask: expected a bool"):

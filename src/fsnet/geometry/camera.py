@@ -18,6 +18,7 @@ from fsnet.constants import DEPTH_UNIT_M, INTRINSICS_KEYS, NOCS_REAL_INTRINSICS
 from fsnet.geometry.checks import check_intrinsics, check_vectors
 
 ArrayLike = np.ndarray | torch.Tensor
+_NUMPY_FLOATS = {torch.float16: np.float16, torch.float32: np.float32, torch.float64: np.float64}
 
 
 def intrinsics_matrix(fx: float | torch.Tensor, fy: float | torch.Tensor, cx: float | torch.Tensor,
@@ -111,15 +112,19 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
         >>> points.round(decimals=6).tolist()
         [[-0.01, -0.005, 1.0], [-0.02, 0.01, 2.0], [0.0, 0.005, 1.0]]
     """
-    if isinstance(depth, np.ndarray):
-        # torch has no comparison kernels for uint16; go through float64 (exact for 16-bit ints).
-        depth_t = torch.from_numpy(np.asarray(depth, dtype=np.float64))
-    elif isinstance(depth, torch.Tensor):
-        depth_t = depth.to(torch.float64) if depth.dtype != torch.float64 else depth
+    # numpy throughout: a crop of a frame is a few thousand pixels, where torch's per-op overhead and its
+    # advanced indexing cost more than the arithmetic (the point extraction runs once per object).
+    if isinstance(depth, torch.Tensor):
+        device = depth.device
+        depth_np = depth.detach().cpu().numpy()
+    elif isinstance(depth, np.ndarray):
+        device, depth_np = torch.device("cpu"), depth
     else:
         raise ValueError(f"depth: expected a numpy array or torch tensor, got {type(depth).__name__}")
-    if depth_t.ndim != 2:
-        raise ValueError(f"depth: expected shape (H, W), got {tuple(depth_t.shape)}")
+    if depth_np.ndim != 2:
+        raise ValueError(f"depth: expected shape (H, W), got {tuple(depth_np.shape)}")
+    if not (np.issubdtype(depth_np.dtype, np.integer) or np.issubdtype(depth_np.dtype, np.floating)):
+        raise ValueError(f"depth: expected an integer or floating depth map, got dtype {depth_np.dtype}")
     K_in = K
     K = check_intrinsics(torch.as_tensor(K) if isinstance(K, np.ndarray) else K)
     if K.ndim != 2:
@@ -130,25 +135,31 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
         raise ValueError(f"dtype: expected a floating dtype, got {dtype}")
     if not depth_scale > 0:
         raise ValueError(f"depth_scale: expected > 0 metres per unit, got {depth_scale}")
-    device = depth_t.device
-    valid = torch.isfinite(depth_t) & (depth_t > 0)
+    valid = depth_np > 0
+    if np.issubdtype(depth_np.dtype, np.floating):
+        valid &= np.isfinite(depth_np)
     if mask is not None:
-        mask_t = torch.from_numpy(np.asarray(mask)) if isinstance(mask, np.ndarray) else mask
-        if not isinstance(mask_t, torch.Tensor) or mask_t.dtype != torch.bool:
-            got = mask_t.dtype if isinstance(mask_t, torch.Tensor) else type(mask).__name__
+        mask_np = mask.detach().cpu().numpy() if isinstance(mask, torch.Tensor) else mask
+        if not isinstance(mask_np, np.ndarray) or mask_np.dtype != np.bool_:
+            got = mask_np.dtype if isinstance(mask_np, np.ndarray) else type(mask).__name__
             raise ValueError(f"mask: expected a bool (H, W) array, got {got}")
-        if mask_t.shape != depth_t.shape:
+        if mask_np.shape != depth_np.shape:
             raise ValueError(
-                f"mask: expected shape {tuple(depth_t.shape)} like depth, got {tuple(mask_t.shape)}")
-        valid = valid & mask_t.to(device)
-    pixels = valid.nonzero()  # (N, 2) row-major (row, col)
-    z = depth_t[pixels[:, 0], pixels[:, 1]] * depth_scale
-    # Homogeneous pixel (u, v, 1) = (col, row, 1); solve K x = p in float64 for accuracy, then cast.
-    uv1 = torch.stack([pixels[:, 1].to(torch.float64), pixels[:, 0].to(torch.float64),
-                       torch.ones_like(z)], dim=-1)
-    K_inv = torch.linalg.inv(K.to(device=device, dtype=torch.float64))
-    points = (uv1 @ K_inv.T) * z.unsqueeze(-1)
-    return points.to(dtype), pixels
+                f"mask: expected shape {tuple(depth_np.shape)} like depth, got {tuple(mask_np.shape)}")
+        valid &= mask_np
+    rows, cols = np.nonzero(valid)  # row-major order
+    z = depth_np[valid].astype(np.float64) * depth_scale  # the same row-major order
+    # X = z K^-1 (u, v, 1) with (u, v) = (col, row), in float64 for accuracy, then cast.
+    K_inv = np.linalg.inv(K.detach().cpu().numpy().astype(np.float64))
+    u, v = cols.astype(np.float64), rows.astype(np.float64)
+    points = np.empty((rows.shape[0], 3), dtype=np.float64)
+    for axis in range(3):
+        points[:, axis] = (u * K_inv[axis, 0] + v * K_inv[axis, 1] + K_inv[axis, 2]) * z
+    pixels = np.stack([rows, cols], axis=1).astype(np.int64, copy=False)
+    # numpy's cast is several times faster than torch's float64 -> float32 copy on CPU.
+    np_dtype = _NUMPY_FLOATS.get(dtype)
+    points_t = torch.from_numpy(points.astype(np_dtype, copy=False)) if np_dtype else torch.from_numpy(points)
+    return points_t.to(device=device, dtype=dtype), torch.from_numpy(pixels).to(device)
 
 
 def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
