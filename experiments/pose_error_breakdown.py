@@ -1,9 +1,12 @@
 """Where a trained FS-Net checkpoint loses accuracy: per-class errors of each predicted quantity.
 
-For every test object (ground-truth boxes) it prints, per category, the median angle between the predicted
-and true green (y) and red (x) axes, the translation error (cm), the mean relative size error, and the
-fractions of green / red errors under 10 degrees. The red axis is meaningless for the symmetric classes
-(bottle, bowl, can): it is listed for completeness.
+For every test object (ground-truth boxes) it prints, per class of the data (the NOCS categories, or the objects
+of a BOP data set), the median angle between the predicted and true green (y) and red (x) axes, the translation
+error (cm), the mean relative size error, and the fractions of green / red errors under 10 degrees. The red error
+is the smallest over the class's symmetry rotations (a half turn about y for a BOP object with that discrete
+symmetry); for a class circular about y (NOCS bottle, bowl, can; a BOP object with a continuous symmetry) it is
+meaningless and shown as ``-``. The network comes from the self-describing checkpoint; the overrides say only
+which data (and point settings) to use.
 
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
@@ -16,6 +19,7 @@ Usage::
     python experiments/pose_error_breakdown.py CKPT [hydra overrides of the run, e.g. +experiment=med5
         model=fsnet_cpu_large data=synthetic_large +schedule=large_cpu] [--max-batches N] [--stage val]
         [--iou-oracle]
+    python experiments/pose_error_breakdown.py CKPT +experiment=linemod +schedule=linemod_cpu --stage val
 """
 
 from __future__ import annotations
@@ -28,7 +32,9 @@ from hydra.utils import instantiate
 
 from fsnet.cli.train import datamodule_config
 from fsnet.constants import CATEGORIES, is_symmetric
+from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.boxes import make_rt
+from fsnet.inference.checkpoint import build_module, load_checkpoint
 from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
 from fsnet.models.prediction import predict_pose
 from fsnet.utils.config import compose_config
@@ -40,6 +46,23 @@ def axis_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Angle in degrees between (B, 3) vectors."""
     cos = torch.nn.functional.cosine_similarity(a, b, dim=-1).clamp(-1.0, 1.0)
     return torch.rad2deg(torch.acos(cos))
+
+
+def red_axis_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor, category: torch.Tensor,
+                       classes: ObjectClasses) -> torch.Tensor:
+    """(B,) degrees between the predicted and the true x axis, the smallest over each class's symmetry rotations
+    (R_gt g is as true as R_gt); NaN for a class circular about y, whose x axis is arbitrary.
+
+    Args:
+        R_pred, R_gt: (B, 3, 3) object-to-camera rotations.
+        category: (B,) class indices into ``classes``.
+    """
+    groups = torch.stack([classes.symmetry_group(int(c)) for c in category]).to(R_gt.dtype)  # (B, G, 3, 3)
+    true_x = (R_gt[:, None] @ groups)[..., 0]  # (B, G, 3)
+    angles = axis_angle_deg(R_pred[:, None, :, 0].expand_as(true_x), true_x)  # (B, G)
+    error = angles.min(dim=1).values
+    circular = torch.tensor(classes.circular_table(), dtype=torch.bool)[category]
+    return torch.where(circular, torch.full_like(error, float("nan")), error)
 
 
 def _exact_iou(rotation, translation, size, gt_rt: np.ndarray, gt_size: np.ndarray, symmetric: bool) -> float:
@@ -75,11 +98,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iou-oracle", action="store_true", help="also the IoU table with true parts substituted")
     args = parser.parse_args(argv)
     cfg = compose_config("train", [*args.overrides, "data.num_workers=0", "data.persistent_workers=false"])
-    model = instantiate(cfg.model, _convert_="all")
-    model.load_state_dict(torch.load(args.checkpoint, map_location="cpu", weights_only=True)["state_dict"])
+    model = build_module(load_checkpoint(args.checkpoint, "pose"))
     model.eval()
     datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     datamodule.setup("test" if args.stage == "test" else "fit")
+    classes = datamodule.classes
+    if args.iou_oracle and classes.names != CATEGORIES:
+        raise SystemExit("--iou-oracle: box IoU is a category-level (NOCS) measure; the data has "
+                         f"{classes.num_classes} other classes")
     rows, oracle = [], []
     with torch.no_grad():
         loader = datamodule.test_dataloader() if args.stage == "test" else datamodule.val_dataloader()
@@ -88,28 +114,34 @@ def main(argv: list[str] | None = None) -> None:
                 break
             if len(batch["category"]) == 0:
                 continue
-            method = model.hparams.rotation_method
-            pose = predict_pose(model(batch), batch["category"], batch["mean_size"], method)
+            pose = model.poses(model(batch), batch)
             green = axis_angle_deg(pose["R"][:, :, 1], batch["R"][:, :, 1])
-            red = axis_angle_deg(pose["R"][:, :, 0], batch["R"][:, :, 0])
+            red = red_axis_error_deg(pose["R"], batch["R"], batch["category"], classes)
             t_cm = (pose["T"] - batch["T"]).norm(dim=-1) * 100
             size = ((pose["size"] - batch["size"]).abs() / batch["size"]).mean(dim=-1)
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size], dim=1))
             if args.iou_oracle:
+                method = model.hparams.rotation_method
                 on_gt_mask = model.net(batch["points"], batch["category"], object_mask=batch["labels"] == 1)
                 pose_gt_mask = predict_pose(on_gt_mask, batch["category"], batch["mean_size"], method)
                 oracle += [[float(batch["category"][j]), *r]
                            for j, r in enumerate(iou_oracle_rows(pose, pose_gt_mask, batch))]
     table = torch.cat(rows).numpy()
-    print(f"{'class':8s} {'n':>4s} {'green':>7s} {'red':>7s} {'T cm':>6s} {'size':>6s} {'g<10':>5s} {'r<10':>5s}")
-    for c, name in enumerate(CATEGORIES):
+    width = max(8, *(len(n) for n in classes.names))
+    print(f"{'class':{width}s} {'n':>4s} {'green':>7s} {'red':>7s} {'T cm':>6s} {'size':>6s} {'g<10':>5s} {'r<10':>5s}")
+    for c, name in enumerate(classes.names):
         r = table[table[:, 0] == c]
         if len(r):
             med = np.median(r[:, 1:5], axis=0)
-            print(f"{name:8s} {len(r):4d} {med[0]:7.1f} {med[1]:7.1f} {med[2]:6.2f} {med[3]:6.3f} "
-                  f"{np.mean(r[:, 1] < 10):5.2f} {np.mean(r[:, 2] < 10):5.2f}")
-    print(f"all objects: median green {np.median(table[:, 1]):.1f} deg, translation {np.median(table[:, 3]):.2f} cm, "
-          f"relative size error {np.median(table[:, 4]):.3f}")
+            defined = not np.isnan(r[:, 2]).all()
+            red_median = f"{med[1]:7.1f}" if defined else f"{'-':>7s}"
+            red_within = f"{np.mean(r[:, 2] < 10):5.2f}" if defined else f"{'-':>5s}"
+            print(f"{name:{width}s} {len(r):4d} {med[0]:7.1f} {red_median} {med[2]:6.2f} {med[3]:6.3f} "
+                  f"{np.mean(r[:, 1] < 10):5.2f} {red_within}")
+    asymmetric = ~np.isnan(table[:, 2])
+    print(f"all objects: median green {np.median(table[:, 1]):.1f} deg, red (where defined) "
+          f"{np.median(table[asymmetric, 2]) if asymmetric.any() else float('nan'):.1f} deg, translation "
+          f"{np.median(table[:, 3]):.2f} cm, relative size error {np.median(table[:, 4]):.3f}")
     if oracle:
         o = np.array(oracle)
         print("\nfraction of objects over exact IoU 0.5 (one part from the truth), and within 10deg10cm")
