@@ -1,0 +1,3 @@
+- +experiment=linemod
+- model=fsnet_cpu_large
+- +schedule=linemod_cpu
