@@ -1,14 +1,16 @@
-"""Test-time choices of a trained run, scored on its validation frames: the sphere radius and the segmentation
-threshold.
+"""Test-time choices of a trained run, scored on its validation frames: the sphere radius, the segmentation
+threshold and the weight of the green vector in the rotation fit.
 
-Neither changes a weight, so one trained checkpoint answers both: the run's tested checkpoint is scored on the
+None changes a weight, so one trained checkpoint answers both: the run's tested checkpoint is scored on the
 run's own validation frames (whole training scenes held out; never the test split) once per setting, varying one
 choice at a time around the run's values:
 
 - ``data.test_points.sphere_factor``: the radius of the 3D sphere cut around the object's centre, as a multiple of
   the class's diameter (its mean-size box diagonal on NOCS data, the model's diameter on BOP data);
 - ``model.net.seg_threshold``: the object probability above which a point goes to the rotation and residual
-  heads (0.5: the more likely label).
+  heads (0.5: the more likely label);
+- ``model.rotation_green_weight``: the green (y) vector's confidence when the rotation is fitted to the two
+  predicted vectors, the red (x) one's 1 minus it (0.5: both alike, the reference's fit).
 
 Each row gives ``val/score`` (what selects checkpoints: on NOCS data the mean of exact IoU50 and 10deg10cm over
 the classes, on BOP data the mean ADD(-S)), its parts and the mean translation error. The last line names the
@@ -19,6 +21,7 @@ Usage::
 
     python experiments/test_time_sweep.py logs/med5/runs/<time>
     python experiments/test_time_sweep.py RUN --sphere-factor 0.8 1.0 1.2 --seg-threshold 0.5 0.7 --out sweep.json
+    python experiments/test_time_sweep.py RUN --rotation-green-weight 0.5 0.6 0.75 0.9
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
 from fsnet.utils.atomic import atomic_write_json  # noqa: E402
 
 CHOICES: dict[str, str] = {"sphere_factor": "data.test_points.sphere_factor",
-                           "seg_threshold": "model.net.seg_threshold"}
+                           "seg_threshold": "model.net.seg_threshold",
+                           "rotation_green_weight": "model.rotation_green_weight"}
 """The swept choices: the name used here and the config key it sets."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
@@ -71,6 +75,7 @@ def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path
         data.update(num_workers=0, persistent_workers=False)
         datamodule = instantiate(data, _convert_="all")
         module.net.seg_threshold = float(setting["seg_threshold"])
+        module.hparams.rotation_green_weight = float(setting["rotation_green_weight"])
         trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False,
                             enable_model_summary=False, accelerator="cpu", devices=1)
         logged = trainer.validate(module, datamodule=datamodule, verbose=False)[0]
@@ -96,14 +101,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", type=Path, help="a finished fsnet-train pose run folder")
     parser.add_argument("--sphere-factor", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.5])
     parser.add_argument("--seg-threshold", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
+    parser.add_argument("--rotation-green-weight", type=float, nargs="+", default=[0.5, 0.6, 0.75, 0.9])
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
 
     cfg = OmegaConf.load(args.run / RUN_CONFIG)
+    # Runs of versions before a choice existed used its default.
     run_values = {"sphere_factor": float(OmegaConf.select(cfg, CHOICES["sphere_factor"])),
-                  "seg_threshold": float(OmegaConf.select(cfg, CHOICES["seg_threshold"], default=0.5))}
+                  "seg_threshold": float(OmegaConf.select(cfg, CHOICES["seg_threshold"], default=0.5)),
+                  "rotation_green_weight": float(OmegaConf.select(cfg, CHOICES["rotation_green_weight"], default=0.5))}
     settings = settings_to_try(run_values, {"sphere_factor": args.sphere_factor,
-                                            "seg_threshold": args.seg_threshold})
+                                            "seg_threshold": args.seg_threshold,
+                                            "rotation_green_weight": args.rotation_green_weight})
     checkpoint, frames, results = validation_scores(args.run, settings)
     print(f"{checkpoint}, {frames} validation frames (held-out training scenes)")
     print("\n".join(table(settings, results)))

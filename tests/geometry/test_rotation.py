@@ -223,6 +223,37 @@ def test_orthogonal_equals_svd_for_equal_confidence():
     assert torch.allclose(rotation_from_vectors_orthogonal(green, red, conf, conf), R_svd, atol=1e-10)
 
 
+def test_svd_confidences_weight_the_fit():
+    g = _gen(14)
+    green = torch.randn(60, 3, generator=g, dtype=torch.float64)
+    red = torch.randn(60, 3, generator=g, dtype=torch.float64)
+    R_plain = rotation_from_vectors_svd(green, red)
+    half = torch.tensor(0.5, dtype=torch.float64)
+    assert torch.equal(rotation_from_vectors_svd(green, red, None, half, half), R_plain)  # equal: exactly the reference
+    # The weighted fit maximises c_g g.y + c_r r.x: no rotation scores higher (random proper rotations).
+    c_g, c_r = torch.tensor(0.8, dtype=torch.float64), torch.tensor(0.2, dtype=torch.float64)
+    R_w = rotation_from_vectors_svd(green, red, None, c_g, c_r)
+    _assert_proper(R_w, 1e-12)
+    gn, rn = green / green.norm(dim=-1, keepdim=True), red / red.norm(dim=-1, keepdim=True)
+
+    def score(R: torch.Tensor) -> torch.Tensor:
+        return c_g * (gn * R[..., 1]).sum(-1) + c_r * (rn * R[..., 0]).sum(-1)
+
+    for _ in range(20):
+        q = torch.randn(60, 3, 3, generator=g, dtype=torch.float64)
+        R_rand, _ = torch.linalg.qr(q)
+        R_rand = R_rand * torch.linalg.det(R_rand)[:, None, None]
+        assert (score(R_w) >= score(R_rand) - 1e-12).all()
+    assert (score(R_w) >= score(R_plain) - 1e-12).all()
+
+    def angle(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        return torch.acos((u * v).sum(-1).clamp(-1, 1))
+
+    # The more trusted vector moves less than under the equal fit.
+    assert (angle(R_w[..., 1], gn) <= angle(R_plain[..., 1], gn) + 1e-12).all()
+    assert (angle(R_w[..., 0], rn) >= angle(R_plain[..., 0], rn) - 1e-12).all()
+
+
 def test_orthogonal_confidence_split_hand_values():
     # 120 degrees apart (30 too far): green with confidence 3 vs red 1 moves 30 * 1/4 = 7.5 degrees
     # towards red; red moves the other 22.5 degrees.
@@ -340,11 +371,11 @@ def test_rotation_from_vectors_errors():
     v = torch.randn(5, 3)
     with pytest.raises(ValueError, match="method: expected one of"):
         rotation_from_vectors(v, v, method="quaternion")
-    with pytest.raises(ValueError, match="only apply to method='orthogonal'"):
-        rotation_from_vectors(v, v, method="svd", green_confidence=torch.ones(5),
-                              red_confidence=torch.ones(5))
-    with pytest.raises(ValueError, match="both green_confidence and red_confidence"):
-        rotation_from_vectors_orthogonal(v, v, green_confidence=torch.ones(5))
+    for method in ("svd", "orthogonal"):
+        with pytest.raises(ValueError, match="both green_confidence and red_confidence"):
+            rotation_from_vectors(v, v, method=method, green_confidence=torch.ones(5))
+        with pytest.raises(ValueError, match="do not broadcast to the batch shape"):
+            rotation_from_vectors(v, v, method=method, green_confidence=torch.ones(4), red_confidence=torch.ones(4))
     with pytest.raises(ValueError, match=r"green: expected shape \(\.\.\., 3\)"):
         rotation_from_vectors_svd(torch.randn(5, 4), v)
     with pytest.raises(ValueError, match="floating-point"):

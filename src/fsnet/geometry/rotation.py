@@ -255,20 +255,44 @@ def _with_symmetric(R: torch.Tensor, g_unit: torch.Tensor, mask: torch.Tensor | 
     return torch.where(mask[..., None, None], _rotation_from_green_only(g_unit), R)
 
 
+def _confidences(green_confidence: torch.Tensor | None, red_confidence: torch.Tensor | None,
+                 g: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """Both confidences broadcast to the batch shape of ``g`` (..., 3) in its dtype, or ``(None, None)``."""
+    if (green_confidence is None) != (red_confidence is None):
+        raise ValueError("give both green_confidence and red_confidence, or neither")
+    if green_confidence is None:
+        return None, None
+    batch = g.shape[:-1]
+    c_g = require_float(green_confidence, "green_confidence")
+    c_r = require_float(red_confidence, "red_confidence")
+    try:
+        return tuple(torch.broadcast_to(c.to(g.dtype), batch) for c in (c_g, c_r))
+    except RuntimeError:
+        raise ValueError(
+            f"confidences {tuple(green_confidence.shape)}, {tuple(red_confidence.shape)} do not"
+            f" broadcast to the batch shape {tuple(batch)}"
+        ) from None
+
+
 def rotation_from_vectors_svd(green: torch.Tensor, red: torch.Tensor | None = None,
-                              symmetric: torch.Tensor | bool | None = None) -> torch.Tensor:
+                              symmetric: torch.Tensor | bool | None = None,
+                              green_confidence: torch.Tensor | None = None,
+                              red_confidence: torch.Tensor | None = None) -> torch.Tensor:
     """Rotation fitted to the two vectors by SVD (Kabsch), as the FS-Net reference does.
 
-    Both vectors are normalised, then the rotation R maximising g.(R e_y) + r.(R e_x) is found from the
-    SVD of M = g e_y^T + r e_x^T = [r, g, 0], with the determinant correction that makes det R = +1.
-    For perpendicular unit inputs R = [r, g, r x g] exactly. The SVD backward pass is unstable here
-    (singular values 1, 1, 0 repeat); use the orthogonal method where gradients are needed.
+    Both vectors are normalised, then the rotation R maximising c_g g.(R e_y) + c_r r.(R e_x) is found from
+    the SVD of M = c_g g e_y^T + c_r r e_x^T = [c_r r, c_g g, 0], with the determinant correction that makes
+    det R = +1 (equal confidences, the reference's fit, by default). For perpendicular unit inputs
+    R = [r, g, r x g] exactly. The SVD backward pass is unstable here (singular values 1, 1, 0 repeat); use the
+    orthogonal method where gradients are needed.
 
     Args:
         green: (..., 3) predicted object y axis in the camera frame, any length.
         red: (..., 3) predicted object x axis; None means "symmetric everywhere".
         symmetric: optional (...) bool; where True only green counts and the result is the minimal
             rotation taking e_y to green (y column = normalised green).
+        green_confidence, red_confidence: optional (...) positive weights of the two vectors in the fit; give
+            both or none (none = equal). Only their ratio matters.
 
     Returns:
         (..., 3, 3) proper rotations.
@@ -292,7 +316,14 @@ def rotation_from_vectors_svd(green: torch.Tensor, red: torch.Tensor | None = No
     if red is None:
         return _rotation_from_green_only(g)
     r = normalize_vectors(red)
-    M = torch.stack([r, g, torch.zeros_like(g)], dim=-1)  # columns: targets of e_x, e_y, e_z
+    c_g, c_r = _confidences(green_confidence, red_confidence, g)
+    if c_g is not None:
+        # Scaled so that the larger weight is 1: equal confidences give exactly the unweighted fit.
+        top = torch.maximum(c_g, c_r).clamp_min(torch.finfo(g.dtype).tiny)
+        g_w, r_w = g * (c_g / top).unsqueeze(-1), r * (c_r / top).unsqueeze(-1)
+    else:
+        g_w, r_w = g, r
+    M = torch.stack([r_w, g_w, torch.zeros_like(g)], dim=-1)  # columns: targets of e_x, e_y, e_z
     U, _, Vh = torch.linalg.svd(M)
     d = torch.linalg.det(U @ Vh)
     D = torch.ones_like(g)
@@ -336,24 +367,14 @@ def rotation_from_vectors_orthogonal(green: torch.Tensor, red: torch.Tensor | No
     """
     green, red, mask = _prepare_pair(green, red, symmetric)
     g = normalize_vectors(green)
-    if (green_confidence is None) != (red_confidence is None):
-        raise ValueError("give both green_confidence and red_confidence, or neither")
     if red is None:
+        _confidences(green_confidence, red_confidence, g)
         return _rotation_from_green_only(g)
     r = normalize_vectors(red)
-    batch = g.shape[:-1]
-    if green_confidence is None:
-        w_g = torch.full(batch, 0.5, dtype=g.dtype, device=g.device)
+    c_g, c_r = _confidences(green_confidence, red_confidence, g)
+    if c_g is None:
+        w_g = torch.full(g.shape[:-1], 0.5, dtype=g.dtype, device=g.device)
     else:
-        c_g = require_float(green_confidence, "green_confidence")
-        c_r = require_float(red_confidence, "red_confidence")
-        try:
-            c_g, c_r = (torch.broadcast_to(c.to(g.dtype), batch) for c in (c_g, c_r))
-        except RuntimeError:
-            raise ValueError(
-                f"confidences {tuple(green_confidence.shape)}, {tuple(red_confidence.shape)} do not"
-                f" broadcast to the batch shape {tuple(batch)}"
-            ) from None
         # green's share of the correction is the OTHER vector's share of the confidence.
         w_g = c_r / (c_g + c_r).clamp_min(torch.finfo(g.dtype).tiny)
     # In-plane orthonormal basis (u, w) with u = g and r = cos(theta) u + sin(theta) w.
@@ -382,9 +403,10 @@ def rotation_from_vectors(green: torch.Tensor, red: torch.Tensor | None = None, 
     Args:
         green: (..., 3) predicted object y axis in the camera frame.
         red: (..., 3) predicted object x axis, or None (only green counts).
-        method: "svd" (FS-Net reference, default) or "orthogonal" (GPV-Pose, confidence weighted).
+        method: "svd" (FS-Net reference, default) or "orthogonal" (GPV-Pose).
         symmetric: optional (...) bool; where True only green counts.
-        green_confidence, red_confidence: (...) confidences, only for method="orthogonal".
+        green_confidence, red_confidence: optional (...) confidences of the two vectors (none: equal): the
+            weights of the SVD fit, or the split of the orthogonal method's correction.
 
     Returns:
         (..., 3, 3) proper rotations.
@@ -395,10 +417,7 @@ def rotation_from_vectors(green: torch.Tensor, red: torch.Tensor | None = None, 
         True
     """
     if method == "svd":
-        if green_confidence is not None or red_confidence is not None:
-            raise ValueError(
-                "confidences only apply to method='orthogonal'; the SVD fit weights both equally")
-        return rotation_from_vectors_svd(green, red, symmetric=symmetric)
+        return rotation_from_vectors_svd(green, red, symmetric, green_confidence, red_confidence)
     if method == "orthogonal":
         return rotation_from_vectors_orthogonal(green, red, green_confidence, red_confidence,
                                                 symmetric=symmetric)

@@ -12,7 +12,7 @@ from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.metrics.reconstruction import ReconstructionError
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.pose_module import STAGES, PoseModule
-from fsnet.models.prediction import predict_pose
+from fsnet.models.prediction import check_green_weight, predict_pose
 
 
 class FSNetModule(PoseModule):
@@ -31,6 +31,8 @@ class FSNetModule(PoseModule):
         optimizer: partial optimizer (``params`` missing), e.g. Adam lr 1e-3.
         scheduler: partial LR scheduler (``optimizer`` missing) or None, e.g. StepLR(10, 0.5).
         rotation_method: ``svd`` or ``orthogonal``: rotation from the two vectors at inference.
+        rotation_green_weight: green's confidence in that fit, red's ``1 - rotation_green_weight`` (0.5: alike,
+            the reference); a test-time choice.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
             (the predicted segmentation in evaluation).
         shape_ckpt: a pose checkpoint whose shape part starts this network, or None.
@@ -45,9 +47,10 @@ class FSNetModule(PoseModule):
     checkpoint (a ResidualModule's)."""
 
     def __init__(self, net: nn.Module, loss: FSNetLoss, optimizer: Callable, scheduler: Callable | None = None,
-                 rotation_method: str = "svd", heads_on_gt_mask: bool = True, shape_ckpt: str | None = None,
-                 residual_ckpt: str | None = None) -> None:
+                 rotation_method: str = "svd", rotation_green_weight: float = 0.5, heads_on_gt_mask: bool = True,
+                 shape_ckpt: str | None = None, residual_ckpt: str | None = None) -> None:
         super().__init__(optimizer, scheduler)
+        check_green_weight(rotation_green_weight)
         # Plain values only: checkpoints must load with torch.load(weights_only=True).
         self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
         self.net = net
@@ -150,4 +153,5 @@ class FSNetModule(PoseModule):
         """``R (B, 3, 3)``, ``T (B, 3)`` metres and ``size (B, 3)`` metres from a batch's network outputs: the
         one rule that testing, ``predict_step`` and :class:`fsnet.inference.PoseEstimator` share."""
         return predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
-                            symmetric=self.circular(batch["category"]))
+                            symmetric=self.circular(batch["category"]),
+                            green_weight=self.hparams.rotation_green_weight)

@@ -11,7 +11,7 @@ from fsnet.models.components.fsnet_net import predicted_object_mask
 from fsnet.models.components.residual_net import ResidualNet
 from fsnet.models.losses import RESIDUAL_TERMS, ResidualLoss
 from fsnet.models.pose_module import PoseModule
-from fsnet.models.prediction import predict_pose
+from fsnet.models.prediction import check_green_weight, predict_pose
 
 POINTS_SOURCES: tuple[str, ...] = ("auto", "gt", "shape")
 """Where the residual net's object points come from: ``gt`` the ground-truth mask (an oracle at test time),
@@ -65,13 +65,17 @@ class ResidualModule(PoseModule):
         shape_ckpt: a pose checkpoint: the masks (``points_source`` ``shape``/``auto``) and the rotations.
         points_source: one of :data:`POINTS_SOURCES`.
         rotation_method: ``svd`` or ``orthogonal``: the shape network's rotation from its two vectors.
+        rotation_green_weight: green's confidence in that fit, red's ``1 - rotation_green_weight`` (0.5: alike,
+            the reference); a test-time choice.
     """
 
     CHECKPOINT_ARGUMENTS: ClassVar[dict[str, str]] = {"shape_ckpt": "pose"}
 
     def __init__(self, net: ResidualNet, loss: ResidualLoss, optimizer: Callable, scheduler: Callable | None = None,
-                 shape_ckpt: str | None = None, points_source: str = "auto", rotation_method: str = "svd") -> None:
+                 shape_ckpt: str | None = None, points_source: str = "auto", rotation_method: str = "svd",
+                 rotation_green_weight: float = 0.5) -> None:
         super().__init__(optimizer, scheduler)
+        check_green_weight(rotation_green_weight)
         if points_source not in POINTS_SOURCES:
             raise ValueError(f"points_source: expected one of {POINTS_SOURCES}, got {points_source!r}")
         if points_source == "shape" and not shape_ckpt:
@@ -155,4 +159,5 @@ class ResidualModule(PoseModule):
         if not self.has_rotation:
             raise ValueError("ResidualModule: poses need a rotation source: give model.shape_ckpt=PATH")
         return predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
-                            symmetric=self.circular(batch["category"]))
+                            symmetric=self.circular(batch["category"]),
+                            green_weight=self.hparams.rotation_green_weight)

@@ -2,6 +2,7 @@
 # Med5 of the ablation table.
 _target_: fsnet.models.fsnet_module.FSNetModule
 rotation_method: svd        # svd (reference code) | orthogonal (GPV-Pose style)
+rotation_green_weight: 0.5  # green's confidence in that fit, red's 1 minus it (0.5: alike, the reference); test time
 heads_on_gt_mask: true      # training: rotation/residual heads on the ground-truth object points (false: on the
                             # predicted mask, as at test time; the CPU schedules do that)
 shape_ckpt: null            # a pose checkpoint whose shape part (encoder, seg/recon, rotation) starts the network

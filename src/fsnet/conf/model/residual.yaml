@@ -5,6 +5,7 @@ shape_ckpt: null            # a pose checkpoint: its predicted masks and rotatio
                             # no rotation (translation and size errors only)
 points_source: auto         # auto (shape with shape_ckpt, else gt) | gt (ground-truth mask, an oracle at test) | shape
 rotation_method: svd        # the shape network's rotation from its two vectors (as model=fsnet's)
+rotation_green_weight: 0.5  # green's confidence in that fit, red's 1 minus it (0.5: alike, the reference); test time
 
 net:
   _target_: fsnet.models.components.residual_net.ResidualNet
