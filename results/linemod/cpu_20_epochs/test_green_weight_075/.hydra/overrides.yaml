@@ -1,0 +1,6 @@
+- +experiment=linemod
+- model=fsnet_cpu_large
+- +schedule=linemod_cpu
+- train=false
+- ckpt_path=/work/runs/logs/linemod_cpu20/checkpoints/epoch_019.ckpt
+- model.rotation_green_weight=0.75
