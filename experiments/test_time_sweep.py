@@ -38,14 +38,17 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from fsnet.cli.train import datamodule_config  # noqa: E402
-from fsnet.inference.checkpoint import build_module, load_checkpoint  # noqa: E402
+from fsnet.inference.checkpoint import (  # noqa: E402
+    TEST_TIME_CHOICES,
+    build_module,
+    load_checkpoint,
+    with_test_time_choices,
+)
 from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
 from fsnet.utils.atomic import atomic_write_json  # noqa: E402
 
-CHOICES: dict[str, str] = {"sphere_factor": "data.test_points.sphere_factor",
-                           "seg_threshold": "model.net.seg_threshold",
-                           "rotation_green_weight": "model.rotation_green_weight"}
-"""The swept choices: the name used here and the config key it sets."""
+CHOICES: dict[str, str] = {name: f"{part}.{key}" for name, (part, key) in TEST_TIME_CHOICES.items()}
+"""The swept choices: the name used here (that of ``fsnet-eval test_time.*``) and the training config key."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
     ("ADD(-S)", "val/add_s/mean"), ("t err cm", "val/translation_error_cm/mean"))
@@ -67,15 +70,14 @@ def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path
     network as the (self-describing) checkpoint says, the data as the run's config says."""
     cfg = OmegaConf.load(run / RUN_CONFIG)
     checkpoint = tested_checkpoint(run)
-    module = build_module(load_checkpoint(checkpoint, "pose"))
+    contents = load_checkpoint(checkpoint, "pose")
     results, frames = [], 0
     for setting in settings:
         data = datamodule_config(cfg)
         data["test_points"] = {**data["test_points"], "sphere_factor": setting["sphere_factor"]}
         data.update(num_workers=0, persistent_workers=False)
         datamodule = instantiate(data, _convert_="all")
-        module.net.seg_threshold = float(setting["seg_threshold"])
-        module.hparams.rotation_green_weight = float(setting["rotation_green_weight"])
+        module = build_module(with_test_time_choices(contents, setting))  # as fsnet-eval test_time.* builds it
         trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False,
                             enable_model_summary=False, accelerator="cpu", devices=1)
         logged = trainer.validate(module, datamodule=datamodule, verbose=False)[0]

@@ -121,6 +121,22 @@ def test_eval_on_detector_boxes(pose_ckpt, detector_ckpt, tiny_root, tmp_path):
         assert len(image["pred_class_ids"]) <= 5 and len(image["gt_class_ids"]) > 0
 
 
+def test_eval_test_time_choices_reach_the_estimates(gt_eval, pose_ckpt, tiny_root, tmp_path, monkeypatch):
+    # A sphere a tenth of the recorded one cuts other points: other poses, other metrics.
+    import fsnet.inference.pose_estimator as pose_estimator
+
+    built = []
+    real = pose_estimator.PoseEstimator.from_checkpoints.__func__
+    monkeypatch.setattr(pose_estimator.PoseEstimator, "from_checkpoints",
+                        classmethod(lambda cls, *a, **k: built.append(real(cls, *a, **k)) or built[-1]))
+    result = evaluate(eval_config(f"pose_ckpt={pose_ckpt}", f"data.root={tiny_root}", f"out={tmp_path}",
+                                  "draw_frames=0", "test_time.sphere_factor=0.1",
+                                  "test_time.rotation_green_weight=0.8"))
+    estimator = built[0]
+    assert estimator.points.sphere_factor == 0.1 and estimator.pose_model.hparams.rotation_green_weight == 0.8
+    assert result.metrics != gt_eval.metrics
+
+
 def test_eval_refuses_bad_arguments_before_loading_anything(pose_ckpt, tiny_root, tmp_path):
     with pytest.raises(ValueError, match="boxes=detector needs the detector checkpoint: detector_ckpt=PATH"):
         evaluate(eval_config(f"pose_ckpt={pose_ckpt}", f"data.root={tiny_root}", f"out={tmp_path}", "boxes=detector"))

@@ -156,3 +156,27 @@ def test_a_retired_model_setting_of_an_earlier_version_is_left_out(pose_ckpt, tm
     with pytest.raises(CheckpointError, match=r"with_bogus.ckpt: its model description does not build \(TypeError: "
                                               r".*unexpected keyword argument 'bogus'"):
         build_module(load_checkpoint(_with_model_setting(pose_ckpt, tmp_path, "bogus", 1), "pose"))
+
+
+def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
+    from fsnet.inference.checkpoint import TEST_TIME_CHOICES, with_test_time_choices
+
+    contents = load_checkpoint(pose_ckpt, "pose")
+    recorded = contents.data["test_points"]["sphere_factor"]
+    chosen = with_test_time_choices(contents, {"sphere_factor": 1.3, "seg_threshold": 0.7,
+                                               "rotation_green_weight": 0.8})
+    assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight"}
+    assert chosen.data["test_points"]["sphere_factor"] == 1.3
+    assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
+    module = build_module(chosen)
+    assert module.net.seg_threshold == 0.7 and module.hparams.rotation_green_weight == 0.8
+    assert all(torch.equal(module.state_dict()[k], v) for k, v in build_module(contents).state_dict().items())
+    kept = with_test_time_choices(contents, {"seg_threshold": None})
+    assert kept.model == contents.model and kept.data == contents.data
+    with pytest.raises(ValueError, match=r"test-time choices: unknown \['n_points'\]"):
+        with_test_time_choices(contents, {"n_points": 64})
+    estimator = PoseEstimator.from_checkpoints(pose_ckpt,
+                                               test_time={"sphere_factor": 1.3, "rotation_green_weight": 0.8})
+    assert estimator.points.sphere_factor == 1.3 and estimator.pose_model.hparams.rotation_green_weight == 0.8
+    with pytest.raises(ValueError, match="rotation_green_weight: expected a number strictly between 0 and 1"):
+        build_module(with_test_time_choices(contents, {"rotation_green_weight": 1.0}))

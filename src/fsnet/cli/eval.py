@@ -28,7 +28,7 @@ from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
 
 import hydra  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR  # noqa: E402
 
@@ -73,8 +73,9 @@ def evaluate(cfg: DictConfig):
         from fsnet.utils.allocator import retain_freed_memory
 
         retain_freed_memory()
+    test_time = OmegaConf.to_container(cfg.test_time, resolve=True) if cfg.get("test_time") else None
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
-                                               device=cfg.device, fuse=cfg.fuse)
+                                               device=cfg.device, fuse=cfg.fuse, test_time=test_time)
     result = evaluate_config(cfg, estimator)
     fps = result.timing["frames_per_second"]
     print("\n" + result.text)

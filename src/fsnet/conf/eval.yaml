@@ -25,6 +25,10 @@ split: test                 # test | train (NOCS); BOP data: test (data.test_spl
 boxes: gt                   # gt | detector | detections (data.detections=FILE)
 out: ${hydra:runtime.output_dir}   # results/ | results.csv, metrics.json, timing.json, curves.png (NOCS), poses/
 draw_frames: 8              # overlay pictures of the first K frames (0: none)
+test_time:                  # the pose checkpoint's choices that change no weight, replaced where not null
+  sphere_factor: null       # the sphere cut's radius / the class's diameter
+  seg_threshold: null       # object probability above which a point goes to the heads
+  rotation_green_weight: null   # green's confidence in the rotation fit (red's: 1 minus it)
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
 threads: null               # torch CPU threads (null: torch's default)

@@ -24,6 +24,7 @@ in ``model``). Plain values only, so the file still loads with ``torch.load(weig
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import pickle
 import zipfile
@@ -56,6 +57,16 @@ RETIRED_MODEL_SETTINGS: dict[str, str] = {
 }
 """Model settings that descriptions of earlier fsnet versions hold and the modules no longer take, none of which
 changes what the network computes (each with what it was): left out when a described module is built."""
+
+
+TEST_TIME_CHOICES: dict[str, tuple[str, str]] = {
+    "sphere_factor": ("data", "test_points.sphere_factor"),
+    "seg_threshold": ("model", "net.seg_threshold"),
+    "rotation_green_weight": ("model", "rotation_green_weight"),
+}
+"""The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
+data: name -> (the part of the description, the dotted key in it). In a training config each lives at
+``<part>.<key>`` (``data.test_points.sphere_factor``, ``model.net.seg_threshold``, ...)."""
 
 
 class CheckpointError(ValueError):
@@ -237,6 +248,32 @@ def check_training_checkpoint(path: str | Path, kind: str | None) -> None:
     description = _description(path, content)
     if description is not None:
         _check_kind(path, description["kind"], kind, "ckpt_path")
+
+
+def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str, Any]) -> CheckpointContents:
+    """The checkpoint with some of its :data:`TEST_TIME_CHOICES` replaced in its description (a value of None
+    keeps the recorded one); the file is not touched. The values are checked where they are used (the module's
+    and the point settings' own checks).
+
+    Raises:
+        ValueError: a name that is not a test-time choice.
+    """
+    unknown = sorted(set(choices) - set(TEST_TIME_CHOICES))
+    if unknown:
+        raise ValueError(f"test-time choices: unknown {unknown}; expected some of {list(TEST_TIME_CHOICES)}")
+    parts = {"model": copy.deepcopy(checkpoint.model), "data": copy.deepcopy(checkpoint.data)}
+    for name, value in choices.items():
+        if value is None:
+            continue
+        part, key = TEST_TIME_CHOICES[name]
+        *path, leaf = key.split(".")
+        node = parts[part]
+        for step in path:
+            if not isinstance(node.get(step), dict):
+                raise CheckpointError(f"{checkpoint.path}: its description has no {part}.{key} to set {name}")
+            node = node[step]
+        node[leaf] = value
+    return dataclasses.replace(checkpoint, model=parts["model"], data=parts["data"])
 
 
 def build_module(checkpoint: CheckpointContents) -> Any:

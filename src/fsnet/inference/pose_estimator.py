@@ -35,7 +35,7 @@ from fsnet.data.components.points import PointConfig
 from fsnet.formats.detections import detections_from_prediction
 from fsnet.geometry.camera import Camera
 from fsnet.geometry.checks import check_intrinsics
-from fsnet.inference.checkpoint import CheckpointError, build_module, load_checkpoint
+from fsnet.inference.checkpoint import CheckpointError, build_module, load_checkpoint, with_test_time_choices
 from fsnet.inference.frame_poses import STAGES, FramePoses, ObjectPose
 
 BATCH_POLICY = "one batch per frame: every object of a frame through the shape network at once"
@@ -177,13 +177,19 @@ class PoseEstimator:
 
     @classmethod
     def from_checkpoints(cls, pose: str | Path, detector: str | Path | None = None,
-                         device: str | torch.device = "cpu", fuse: bool = True) -> PoseEstimator:
+                         device: str | torch.device = "cpu", fuse: bool = True,
+                         test_time: Mapping[str, Any] | None = None) -> PoseEstimator:
         """An estimator from self-describing checkpoints (:mod:`fsnet.inference.checkpoint`): no config needed.
+
+        Args:
+            test_time: test-time choices that replace the pose checkpoint's
+                (:data:`fsnet.inference.checkpoint.TEST_TIME_CHOICES`, e.g. ``{"rotation_green_weight": 0.75}``;
+                None values keep the recorded ones).
 
         Raises:
             CheckpointError: a checkpoint is unusable (the message names the file and the problem).
         """
-        pose_ckpt = load_checkpoint(pose, "pose")
+        pose_ckpt = with_test_time_choices(load_checkpoint(pose, "pose"), test_time or {})
         if not isinstance(pose_ckpt.data.get("test_points"), Mapping):
             raise CheckpointError(f"{pose_ckpt.path}: the description lacks the test point settings")
         try:
