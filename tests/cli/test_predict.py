@@ -42,6 +42,20 @@ def test_two_images_give_poses_json_and_an_overlay(frames, args, tmp_path, capsy
     assert "wrote" in capsys.readouterr().out
 
 
+def test_test_time_choices_reach_the_estimator(frames, args, tmp_path, monkeypatch):
+    import fsnet.inference.pose_estimator as pose_estimator
+
+    given = []
+    real = pose_estimator.PoseEstimator.from_checkpoints.__func__
+    monkeypatch.setattr(pose_estimator.PoseEstimator, "from_checkpoints",
+                        classmethod(lambda cls, *a, **k: given.append(k.get("test_time")) or real(cls, *a, **k)))
+    frame = frames[0]
+    argv = [str(frame.color_path), str(frame.depth_path), *args, "--test-time", "rotation_green_weight=0.75",
+            "sphere_factor=1.2"]
+    assert main(argv) == 0
+    assert given == [{"rotation_green_weight": 0.75, "sphere_factor": 1.2}]
+
+
 def test_a_folder_of_pairs_gives_one_entry_per_frame(frames, args, tmp_path):
     folder = tmp_path / "in"
     folder.mkdir()
@@ -79,7 +93,8 @@ def test_a_frame_without_objects_gets_an_empty_entry(args, tmp_path):
 
 
 @pytest.mark.parametrize("case", ["size", "dtype", "channels", "missing_depth", "no_camera", "no_detector",
-                                  "detector_as_pose", "three_inputs", "empty_folder", "bad_intrinsics"])
+                                  "detector_as_pose", "three_inputs", "empty_folder", "bad_intrinsics",
+                                  "bad_test_time", "unknown_test_time", "test_time_out_of_range"])
 def test_input_errors_are_one_line_naming_the_file(case, frames, args, pose_ckpt, detector_ckpt, tmp_path, capsys):
     frame = frames[0]
     color, depth = str(frame.color_path), str(frame.depth_path)
@@ -114,6 +129,13 @@ def test_input_errors_are_one_line_naming_the_file(case, frames, args, pose_ckpt
         argv, expected = [str(tmp_path / "empty"), *args], "empty: no *_color.png / *_depth.png pairs"
     elif case == "bad_intrinsics":
         argv, expected = [color, depth, *args[:-4], "0", "1", "2", "3"], "--intrinsics: camera: focal lengths"
+    elif case == "bad_test_time":
+        argv, expected = [color, depth, *args, "--test-time", "seg_threshold"], "--test-time: expected NAME=NUMBER"
+    elif case == "unknown_test_time":
+        argv, expected = [color, depth, *args, "--test-time", "n_points=64"], "test-time choices: unknown ['n_points']"
+    elif case == "test_time_out_of_range":
+        argv = [color, depth, *args, "--test-time", "rotation_green_weight=1.5"]
+        expected = "rotation_green_weight: expected a number strictly between 0 and 1"
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("fsnet-predict: error: ") and expected in err and "Traceback" not in err, err

@@ -55,7 +55,24 @@ def build_parser() -> argparse.ArgumentParser:
                         help="metres per depth unit (default: 0.001 for 16-bit depth, 1 for float depth)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (poses.json, overlays)")
     parser.add_argument("--device", default="cpu", help="where the networks run (cpu, cuda)")
+    parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="replace the pose checkpoint's test-time choices (sphere_factor, seg_threshold, "
+                             "rotation_green_weight), e.g. rotation_green_weight=0.75")
     return parser
+
+
+def parse_test_time(items: Sequence[str]) -> dict[str, float]:
+    """``NAME=VALUE`` items of ``--test-time`` as a mapping (names checked by the checkpoint's reader)."""
+    choices = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            choices[name] = float(value)
+        except ValueError:
+            raise InputError(f"--test-time: expected NAME=NUMBER, got {item!r}") from None
+    return choices
 
 
 def frame_pairs(inputs: Sequence[str]) -> list[tuple[str, Path, Path]]:
@@ -145,8 +162,9 @@ def predict(args: argparse.Namespace) -> int:
         raise InputError("--detector: missing; fsnet-predict finds the objects with the detector checkpoint")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise InputError(f"--depth-scale: expected metres per depth unit > 0, got {args.depth_scale}")
+    test_time = parse_test_time(args.test_time)
     retain_freed_memory()  # as fsnet-train: large tensors stop page-faulting (fsnet.utils.allocator)
-    estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device)
+    estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device, test_time=test_time)
     camera = resolve_camera(args, estimator.camera)
     K = camera.matrix().numpy()
     frames = []
