@@ -1,7 +1,7 @@
 """Test-time choices of a trained run, scored on its validation frames: the sphere radius, the segmentation
-threshold and the weight of the green vector in the rotation fit.
+threshold, the weight of the green vector in the rotation fit and the number of head points.
 
-None changes a weight, so one trained checkpoint answers both: the run's tested checkpoint is scored on the
+None changes a weight, so one trained checkpoint answers all: the run's tested checkpoint is scored on the
 run's own validation frames (whole training scenes held out; never the test split) once per setting, varying one
 choice at a time around the run's values:
 
@@ -10,7 +10,9 @@ choice at a time around the run's values:
 - ``model.net.seg_threshold``: the object probability above which a point goes to the rotation and residual
   heads (0.5: the more likely label);
 - ``model.rotation_green_weight``: the green (y) vector's confidence when the rotation is fitted to the two
-  predicted vectors, the red (x) one's 1 minus it (0.5: both alike, the reference's fit).
+  predicted vectors, the red (x) one's 1 minus it (0.5: both alike, the reference's fit);
+- ``model.net.num_head_points``: how many of the segmented points the heads see (they pool by a max, so a count
+  above the object's points shows them all).
 
 Each row gives ``val/score`` (what selects checkpoints: on NOCS data the mean of exact IoU50 and 10deg10cm over
 the classes, on BOP data the mean ADD(-S)), its parts and the mean translation error. The last line names the
@@ -21,7 +23,7 @@ Usage::
 
     python experiments/test_time_sweep.py logs/med5/runs/<time>
     python experiments/test_time_sweep.py RUN --sphere-factor 0.8 1.0 1.2 --seg-threshold 0.5 0.7 --out sweep.json
-    python experiments/test_time_sweep.py RUN --rotation-green-weight 0.5 0.6 0.75 0.9
+    python experiments/test_time_sweep.py RUN --rotation-green-weight 0.5 0.6 0.75 0.9 --num-head-points 256 512
 """
 
 from __future__ import annotations
@@ -47,8 +49,14 @@ from fsnet.inference.checkpoint import (  # noqa: E402
 from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
 from fsnet.utils.atomic import atomic_write_json  # noqa: E402
 
-CHOICES: dict[str, str] = {name: f"{part}.{key}" for name, (part, key) in TEST_TIME_CHOICES.items()}
+CHOICES: dict[str, str] = {name: f"{part}.{key}" for name, (part, key, _) in TEST_TIME_CHOICES.items()}
 """The swept choices: the name used here (that of ``fsnet-eval test_time.*``) and the training config key."""
+DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
+                                         "seg_threshold": [0.3, 0.4, 0.5, 0.6, 0.7],
+                                         "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": []}
+"""The values tried when the command line names none (none for the head point count: it depends on the run's points)."""
+RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5}
+"""What runs of versions before a choice existed used."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
     ("ADD(-S)", "val/add_s/mean"), ("t err cm", "val/translation_error_cm/mean"))
@@ -101,20 +109,17 @@ def table(settings: list[dict[str, float]], results: list[dict[str, float]]) -> 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a finished fsnet-train pose run folder")
-    parser.add_argument("--sphere-factor", type=float, nargs="+", default=[0.8, 1.0, 1.2, 1.5])
-    parser.add_argument("--seg-threshold", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
-    parser.add_argument("--rotation-green-weight", type=float, nargs="+", default=[0.5, 0.6, 0.75, 0.9])
+    for name in CHOICES:
+        kind = TEST_TIME_CHOICES[name][2]
+        parser.add_argument("--" + name.replace("_", "-"), type=kind, nargs="+", default=DEFAULT_VALUES[name])
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
 
     cfg = OmegaConf.load(args.run / RUN_CONFIG)
     # Runs of versions before a choice existed used its default.
-    run_values = {"sphere_factor": float(OmegaConf.select(cfg, CHOICES["sphere_factor"])),
-                  "seg_threshold": float(OmegaConf.select(cfg, CHOICES["seg_threshold"], default=0.5)),
-                  "rotation_green_weight": float(OmegaConf.select(cfg, CHOICES["rotation_green_weight"], default=0.5))}
-    settings = settings_to_try(run_values, {"sphere_factor": args.sphere_factor,
-                                            "seg_threshold": args.seg_threshold,
-                                            "rotation_green_weight": args.rotation_green_weight})
+    run_values = {name: TEST_TIME_CHOICES[name][2](OmegaConf.select(cfg, key, default=RUN_DEFAULTS.get(name)))
+                  for name, key in CHOICES.items()}
+    settings = settings_to_try(run_values, {name: getattr(args, name) for name in CHOICES})
     checkpoint, frames, results = validation_scores(args.run, settings)
     print(f"{checkpoint}, {frames} validation frames (held-out training scenes)")
     print("\n".join(table(settings, results)))

@@ -50,18 +50,20 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
     weights, real_fit = [], prediction.rotation_from_vectors
     monkeypatch.setattr(prediction, "rotation_from_vectors",
                         lambda *a, **k: weights.append(round(float(k["green_confidence"]), 6)) or real_fit(*a, **k))
+    heads = cfg.model.net.num_head_points
     _sweep().main([str(run), "--sphere-factor", "0.3", "1.0", "--seg-threshold", "0.5", "0.95",
-                   "--rotation-green-weight", "0.5", "0.9", "--out", str(out)])
+                   "--rotation-green-weight", "0.5", "0.9", "--num-head-points", str(2 * heads), "--out", str(out)])
     doc = json.loads(out.read_text())
     settings = [r["setting"] for r in doc["rows"]]
-    base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5}
+    base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5, "num_head_points": heads}
     assert settings == [base, {**base, "sphere_factor": 0.3}, {**base, "seg_threshold": 0.95},
-                        {**base, "rotation_green_weight": 0.9}]
+                        {**base, "rotation_green_weight": 0.9}, {**base, "num_head_points": 2 * heads}]
     assert doc["validation_frames"] >= 2 and doc["checkpoint"].endswith("last.ckpt")
     errors = [r["validation"]["val/translation_error_cm/mean"] for r in doc["rows"]]
     assert errors[1] != errors[0]  # a smaller sphere: other points, other estimates
     assert sorted(set(thresholds)) == [0.5, 0.95]
     assert sorted(set(weights)) == [0.5, 0.9]
     printed = capsys.readouterr().out.strip().splitlines()
-    assert printed[1].startswith("sphere_factor | seg_threshold | rotation_green_weight | score") and len(printed) == 7
+    assert printed[1].startswith("sphere_factor | seg_threshold | rotation_green_weight | num_head_points | score")
+    assert len(printed) == 8
     assert printed[-1].startswith("best on validation: sphere_factor ")

@@ -165,7 +165,7 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
     recorded = contents.data["test_points"]["sphere_factor"]
     chosen = with_test_time_choices(contents, {"sphere_factor": 1.3, "seg_threshold": 0.7,
                                                "rotation_green_weight": 0.8})
-    assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight"}
+    assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight", "num_head_points"}
     assert chosen.data["test_points"]["sphere_factor"] == 1.3
     assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
     module = build_module(chosen)
@@ -175,6 +175,11 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
     assert kept.model == contents.model and kept.data == contents.data
     with pytest.raises(ValueError, match=r"test-time choices: unknown \['n_points'\]"):
         with_test_time_choices(contents, {"n_points": 64})
+    heads = contents.model["net"]["num_head_points"]
+    more = build_module(with_test_time_choices(contents, {"num_head_points": 2.0 * heads}))  # a float from a CLI
+    assert more.net.num_head_points == 2 * heads and isinstance(more.net.num_head_points, int)
+    with pytest.raises(ValueError, match="test-time choice num_head_points: expected a whole number"):
+        with_test_time_choices(contents, {"num_head_points": 12.5})
     estimator = PoseEstimator.from_checkpoints(pose_ckpt,
                                                test_time={"sphere_factor": 1.3, "rotation_green_weight": 0.8})
     assert estimator.points.sphere_factor == 1.3 and estimator.pose_model.hparams.rotation_green_weight == 0.8

@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default="cpu", help="where the networks run (cpu, cuda)")
     parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
                         help="replace the pose checkpoint's test-time choices (sphere_factor, seg_threshold, "
-                             "rotation_green_weight), e.g. rotation_green_weight=0.75")
+                             "rotation_green_weight, num_head_points), e.g. rotation_green_weight=0.75")
     return parser
 
 

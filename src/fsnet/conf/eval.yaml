@@ -29,6 +29,7 @@ test_time:                  # the pose checkpoint's choices that change no weigh
   sphere_factor: null       # the sphere cut's radius / the class's diameter
   seg_threshold: null       # object probability above which a point goes to the heads
   rotation_green_weight: null   # green's confidence in the rotation fit (red's: 1 minus it)
+  num_head_points: null     # how many segmented points the heads see (max-pooled: above the object's, all)
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
 threads: null               # torch CPU threads (null: torch's default)

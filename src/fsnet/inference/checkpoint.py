@@ -59,14 +59,16 @@ RETIRED_MODEL_SETTINGS: dict[str, str] = {
 changes what the network computes (each with what it was): left out when a described module is built."""
 
 
-TEST_TIME_CHOICES: dict[str, tuple[str, str]] = {
-    "sphere_factor": ("data", "test_points.sphere_factor"),
-    "seg_threshold": ("model", "net.seg_threshold"),
-    "rotation_green_weight": ("model", "rotation_green_weight"),
+TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
+    "sphere_factor": ("data", "test_points.sphere_factor", float),
+    "seg_threshold": ("model", "net.seg_threshold", float),
+    "rotation_green_weight": ("model", "rotation_green_weight", float),
+    "num_head_points": ("model", "net.num_head_points", int),
 }
 """The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
-data: name -> (the part of the description, the dotted key in it). In a training config each lives at
-``<part>.<key>`` (``data.test_points.sphere_factor``, ``model.net.seg_threshold``, ...)."""
+data: name -> (the part of the description, the dotted key in it, the value's type). In a training config each
+lives at ``<part>.<key>`` (``data.test_points.sphere_factor``, ``model.net.seg_threshold``, ...). The heads pool
+their points by a max, so ``num_head_points`` only says how many of the segmented points they see."""
 
 
 class CheckpointError(ValueError):
@@ -256,7 +258,7 @@ def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str,
     and the point settings' own checks).
 
     Raises:
-        ValueError: a name that is not a test-time choice.
+        ValueError: a name that is not a test-time choice, or a fraction for a count.
     """
     unknown = sorted(set(choices) - set(TEST_TIME_CHOICES))
     if unknown:
@@ -265,7 +267,11 @@ def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str,
     for name, value in choices.items():
         if value is None:
             continue
-        part, key = TEST_TIME_CHOICES[name]
+        part, key, kind = TEST_TIME_CHOICES[name]
+        if kind is int:
+            if isinstance(value, bool) or not float(value).is_integer():
+                raise ValueError(f"test-time choice {name}: expected a whole number, got {value!r}")
+            value = int(value)
         *path, leaf = key.split(".")
         node = parts[part]
         for step in path:
