@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import torch
 
+from experiment_scripts import load_experiment
 from fsnet.constants import CATEGORIES
 
 
 def _breakdown():
-    path = Path(__file__).resolve().parents[2] / "experiments" / "pose_error_breakdown.py"
-    spec = importlib.util.spec_from_file_location("pose_error_breakdown", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("pose_error_breakdown")
 
 
 def test_iou_oracle_substitutes_one_part_at_a_time():

@@ -3,22 +3,17 @@ setting first, then one choice varied at a time."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
+from experiment_scripts import load_experiment
 from tiny_runs import pose_config
 
 
 def _sweep():
-    path = Path(__file__).resolve().parents[2] / "experiments" / "test_time_sweep.py"
-    spec = importlib.util.spec_from_file_location("test_time_sweep", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("test_time_sweep")
 
 
 def test_settings_vary_one_choice_at_a_time():

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 
+from experiment_scripts import load_experiment
 from fsnet.geometry.boxes import box_corners
 from fsnet.models.components.fsnet_net import FSNet, count_parameters, predicted_object_mask, select_head_points
 from fsnet.models.components.rotation_heads import box_corner_targets, rotation_from_box_corners
@@ -22,11 +20,7 @@ ABLATIONS = [
 
 
 def _straightforward():
-    path = Path(__file__).resolve().parents[2] / "experiments" / "bench_shape_net.py"
-    spec = importlib.util.spec_from_file_location("bench_shape_net", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.straightforward_forward
+    return load_experiment("bench_shape_net").straightforward_forward
 
 
 def _inputs(b=3, n=N, seed=0, dtype=torch.float64):
