@@ -254,6 +254,16 @@ def test_svd_confidences_weight_the_fit():
     assert (angle(R_w[..., 0], rn) >= angle(R_plain[..., 0], rn) - 1e-12).all()
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_confidences_follow_the_vectors_device(method):
+    # Confidences made on the CPU (as predict_pose makes them) with vectors elsewhere: the meta device stands in
+    # for a GPU, which this machine lacks; only shapes and devices are computed there.
+    green, red = torch.randn(4, 3, device="meta"), torch.randn(4, 3, device="meta")
+    R = rotation_from_vectors(green, red, method=method, green_confidence=torch.tensor(0.75),
+                              red_confidence=torch.tensor(0.25))
+    assert R.device.type == "meta" and R.shape == (4, 3, 3)
+
+
 def test_orthogonal_confidence_split_hand_values():
     # 120 degrees apart (30 too far): green with confidence 3 vs red 1 moves 30 * 1/4 = 7.5 degrees
     # towards red; red moves the other 22.5 degrees.

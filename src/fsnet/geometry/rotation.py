@@ -257,7 +257,8 @@ def _with_symmetric(R: torch.Tensor, g_unit: torch.Tensor, mask: torch.Tensor | 
 
 def _confidences(green_confidence: torch.Tensor | None, red_confidence: torch.Tensor | None,
                  g: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    """Both confidences broadcast to the batch shape of ``g`` (..., 3) in its dtype, or ``(None, None)``."""
+    """Both confidences broadcast to the batch shape of ``g`` (..., 3), on its device in its dtype, or
+    ``(None, None)``."""
     if (green_confidence is None) != (red_confidence is None):
         raise ValueError("give both green_confidence and red_confidence, or neither")
     if green_confidence is None:
@@ -266,7 +267,7 @@ def _confidences(green_confidence: torch.Tensor | None, red_confidence: torch.Te
     c_g = require_float(green_confidence, "green_confidence")
     c_r = require_float(red_confidence, "red_confidence")
     try:
-        return tuple(torch.broadcast_to(c.to(g.dtype), batch) for c in (c_g, c_r))
+        return tuple(torch.broadcast_to(c.to(device=g.device, dtype=g.dtype), batch) for c in (c_g, c_r))
     except RuntimeError:
         raise ValueError(
             f"confidences {tuple(green_confidence.shape)}, {tuple(red_confidence.shape)} do not"
