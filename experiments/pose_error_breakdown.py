@@ -36,7 +36,6 @@ from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.boxes import make_rt
 from fsnet.inference.checkpoint import build_module, load_checkpoint
 from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
-from fsnet.models.prediction import predict_pose
 from fsnet.utils.config import compose_config
 
 ORACLES = ("pred", "R=gt", "T=gt", "S=gt", "gt mask")
@@ -121,9 +120,8 @@ def main(argv: list[str] | None = None) -> None:
             size = ((pose["size"] - batch["size"]).abs() / batch["size"]).mean(dim=-1)
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size], dim=1))
             if args.iou_oracle:
-                method = model.hparams.rotation_method
                 on_gt_mask = model.net(batch["points"], batch["category"], object_mask=batch["labels"] == 1)
-                pose_gt_mask = predict_pose(on_gt_mask, batch["category"], batch["mean_size"], method)
+                pose_gt_mask = model.poses(on_gt_mask, batch)
                 oracle += [[float(batch["category"][j]), *r]
                            for j, r in enumerate(iou_oracle_rows(pose, pose_gt_mask, batch))]
     table = torch.cat(rows).numpy()
