@@ -12,7 +12,13 @@ choice at a time around the run's values:
 - ``model.rotation_green_weight``: the green (y) vector's confidence when the rotation is fitted to the two
   predicted vectors, the red (x) one's 1 minus it (0.5: both alike, the reference's fit);
 - ``model.net.num_head_points``: how many of the segmented points the heads see (they pool by a max, so a count
-  above the object's points shows them all).
+  above the object's points shows them all);
+- ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``: ICP
+  refinement of the poses against the objects' models (instance-level data only;
+  :class:`fsnet.geometry.icp.IcpRefinement`).
+
+``--around NAME=VALUE ...`` varies the choices around other values than the run's (the run's own setting is still
+the first row and the ratios' base): ``--around icp_iterations=30 --icp-keep-fraction 0.9 1.0``.
 
 Each row gives ``val/score`` (what selects checkpoints: on NOCS data the mean of exact IoU50 and 10deg10cm over
 the classes, on BOP data the mean ADD(-S)), its parts and the mean translation error. The last line names the
@@ -24,6 +30,7 @@ Usage::
     python experiments/test_time_sweep.py logs/med5/runs/<time>
     python experiments/test_time_sweep.py RUN --sphere-factor 0.8 1.0 1.2 --seg-threshold 0.5 0.7 --out sweep.json
     python experiments/test_time_sweep.py RUN --rotation-green-weight 0.5 0.6 0.75 0.9 --num-head-points 256 512
+    python experiments/test_time_sweep.py RUN --around icp_iterations=30 --icp-yaw-steps 1 2
 """
 
 from __future__ import annotations
@@ -44,6 +51,7 @@ from fsnet.inference.checkpoint import (  # noqa: E402
     TEST_TIME_CHOICES,
     build_module,
     load_checkpoint,
+    parse_test_time_choices,
     with_test_time_choices,
 )
 from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
@@ -53,9 +61,13 @@ CHOICES: dict[str, str] = {name: f"{part}.{key}" for name, (part, key, _) in TES
 """The swept choices: the name used here (that of ``fsnet-eval test_time.*``) and the training config key."""
 DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "seg_threshold": [0.3, 0.4, 0.5, 0.6, 0.7],
-                                         "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": []}
-"""The values tried when the command line names none (none for the head point count: it depends on the run's points)."""
-RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5}
+                                         "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": [],
+                                         "icp_iterations": [], "icp_keep_fraction": [], "icp_yaw_steps": [],
+                                         "icp_yaw_step_deg": []}
+"""The values tried when the command line names none (none for the head point count, which depends on the run's
+points, and for the ICP refinement, which needs instance-level data)."""
+RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5, "icp_iterations": 0,
+                                  "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0}
 """What runs of versions before a choice existed used."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
@@ -112,6 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     for name in CHOICES:
         kind = TEST_TIME_CHOICES[name][2]
         parser.add_argument("--" + name.replace("_", "-"), type=kind, nargs="+", default=DEFAULT_VALUES[name])
+    parser.add_argument("--around", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="vary each choice around these values instead of the run's (e.g. icp_iterations=30)")
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
 
@@ -119,7 +133,10 @@ def main(argv: list[str] | None = None) -> None:
     # Runs of versions before a choice existed used its default.
     run_values = {name: TEST_TIME_CHOICES[name][2](OmegaConf.select(cfg, key, default=RUN_DEFAULTS.get(name)))
                   for name, key in CHOICES.items()}
-    settings = settings_to_try(run_values, {name: getattr(args, name) for name in CHOICES})
+    centre = {**run_values, **parse_test_time_choices(args.around, "--around")}
+    settings = settings_to_try(centre, {name: getattr(args, name) for name in CHOICES})
+    if centre != run_values:
+        settings = [dict(run_values)] + [s for s in settings if s != run_values]
     checkpoint, frames, results = validation_scores(args.run, settings)
     print(f"{checkpoint}, {frames} validation frames (held-out training scenes)")
     print("\n".join(table(settings, results)))
@@ -131,7 +148,7 @@ def main(argv: list[str] | None = None) -> None:
     best = []
     for name in CHOICES:
         rows = [(r["val/score"], s[name]) for s, r in zip(settings, results, strict=True)
-                if all(s[o] == run_values[o] for o in CHOICES if o != name)]
+                if all(s[o] == centre[o] for o in CHOICES if o != name)]
         score, value = max(rows)
         best.append(f"{name} {value:g}: {100 * score:.1f} ({score / max(base, 1e-9):.3f}x the run's)")
     print(f"best on validation: {'; '.join(best)}")

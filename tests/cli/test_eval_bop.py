@@ -139,3 +139,31 @@ def test_eval_on_the_detectors_boxes(linemod_ckpt, tiny_bop, tmp_path):
         (s, i) for s, i, _ in TARGETS}
     assert result.metrics["num_targets"] == {"obj_000001": 2, "obj_000010": 2}
     assert result.metrics["num_estimates"] == len(estimates)
+
+
+def test_icp_refinement_pulls_the_poses_onto_the_object_models(gt_eval, linemod_ckpt, tiny_bop, tmp_path):
+    refined = evaluate(eval_config(f"pose_ckpt={linemod_ckpt}", f"data.root={tiny_bop[0]}", f"out={tmp_path}",
+                                   "draw_frames=0", "test_time.icp_iterations=20"))
+
+    def translation_errors(out):
+        errors = {}
+        for e in read_results(out / "results.csv"):
+            truth = next(t for o, _, t in SCENES["test"][e.scene_id][e.im_id] if o == e.obj_id)
+            errors[(e.scene_id, e.im_id, e.obj_id)] = float(np.linalg.norm(np.asarray(e.t) - np.asarray(truth)))
+        return errors
+
+    before, after = translation_errors(gt_eval.out), translation_errors(refined.out)
+    assert before.keys() == after.keys()
+    # One epoch of a tiny network places the boxes 2-3 cm off; fitted to their surfaces they come closer (not to
+    # the millimetre: the tiny data's depth is one flat rectangle per box and its segmentation is poor).
+    assert np.mean(list(after.values())) < 0.8 * np.mean(list(before.values()))
+    assert refined.metrics["add_s"]["mean"] >= gt_eval.metrics["add_s"]["mean"]
+
+
+def test_icp_refinement_needs_the_object_models(linemod_ckpt, pose_ckpt):
+    from fsnet.inference.pose_estimator import PoseEstimator
+
+    with pytest.raises(ValueError, match="refining poses needs every object's model; give object_models"):
+        PoseEstimator.from_checkpoints(linemod_ckpt, test_time={"icp_iterations": 5})
+    with pytest.raises(FileNotFoundError, match="obj_000001.ply: no model of object 1"):
+        PoseEstimator.from_checkpoints(pose_ckpt, test_time={"icp_iterations": 5}, object_models=linemod_ckpt.parent)

@@ -39,6 +39,22 @@ def test_classes_splits_and_evaluation_models(tiny_bop):
     assert LinemodDataModule(tiny_bop[0], objects=[10]).classes.ids == (10,)
 
 
+def test_model_surfaces_are_points_on_each_models_faces_in_metres(tiny_bop_copy):
+    from fsnet.formats.bop.ply import write_ply
+
+    dm = module(tiny_bop_copy)
+    surfaces = dm.model_surfaces(300)
+    assert [s.shape for s in surfaces] == [(300, 3), (300, 3)] and surfaces[0].dtype == np.float32
+    for obj_id, points in zip(dm.classes.ids, surfaces, strict=True):
+        half = np.array(SIZES_MM[obj_id]) / 2000
+        assert np.all(np.abs(points) <= half + 1e-6)
+        np.testing.assert_allclose(np.max(np.abs(points) / half, axis=1), 1.0, atol=1e-5)  # on a face
+    np.testing.assert_array_equal(dm.model_surfaces(300)[1], surfaces[1])  # the same draw every time
+    write_ply(tiny_bop_copy / "models" / "obj_000010.ply", surfaces[1] * 1000, np.zeros((0, 3), dtype=np.int64))
+    with pytest.raises(ValueError, match=r"obj_000010.ply: the model has no faces"):
+        module(tiny_bop_copy).model_surfaces(300)
+
+
 def test_samples_carry_the_files_ground_truth_in_metres(tiny_bop):
     root, written = tiny_bop
     dm = module(root)

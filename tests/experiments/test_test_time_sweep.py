@@ -50,7 +50,8 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
                    "--rotation-green-weight", "0.5", "0.9", "--num-head-points", str(2 * heads), "--out", str(out)])
     doc = json.loads(out.read_text())
     settings = [r["setting"] for r in doc["rows"]]
-    base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5, "num_head_points": heads}
+    base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5, "num_head_points": heads,
+            "icp_iterations": 0, "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0}
     assert settings == [base, {**base, "sphere_factor": 0.3}, {**base, "seg_threshold": 0.95},
                         {**base, "rotation_green_weight": 0.9}, {**base, "num_head_points": 2 * heads}]
     assert doc["validation_frames"] >= 2 and doc["checkpoint"].endswith("last.ckpt")
@@ -59,6 +60,12 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
     assert sorted(set(thresholds)) == [0.5, 0.95]
     assert sorted(set(weights)) == [0.5, 0.9]
     printed = capsys.readouterr().out.strip().splitlines()
-    assert printed[1].startswith("sphere_factor | seg_threshold | rotation_green_weight | num_head_points | score")
+    assert printed[1].startswith("sphere_factor | seg_threshold | rotation_green_weight | num_head_points | icp_")
     assert len(printed) == 8
     assert printed[-1].startswith("best on validation: sphere_factor ")
+    # --around: the run's own setting first (the ratios' base), then the choices varied around the given values.
+    _sweep().main([str(run), "--around", "rotation_green_weight=0.9", "--sphere-factor", "1.0", "--seg-threshold",
+                   "0.5", "--rotation-green-weight", "0.5", "--num-head-points", str(heads), "--out", str(out)])
+    settings = [r["setting"] for r in json.loads(out.read_text())["rows"]]
+    assert settings == [base, {**base, "rotation_green_weight": 0.9}]
+    assert "best on validation: sphere_factor 1: " in capsys.readouterr().out

@@ -21,10 +21,10 @@ from fsnet.formats.bop.layout import bbox_xywh
 from fsnet.formats.bop.models_info import max_pairwise_distance
 from fsnet.formats.bop.ply import write_ply
 from fsnet.formats.bop.writer import image_targets
+from fsnet.geometry.surface import surface_samples
 from fsnet.synth.config import SynthConfig
 from fsnet.synth.frame import FrameWorker, library_for
 from fsnet.synth.generate import generate_dataset
-from fsnet.synth.model_symmetry import surface_samples
 from fsnet.synth.refusal import DatasetExistsError
 from fsnet.synth.shapes import revolve
 

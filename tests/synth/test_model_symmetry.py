@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from fsnet.synth.model_symmetry import axis_rotation, find_symmetries, surface_samples
+from fsnet.synth.model_symmetry import axis_rotation, find_symmetries
 from fsnet.synth.shapes import revolve
 
 
@@ -67,14 +67,3 @@ def test_tolerance_decides_near_symmetries():
     assert len(strict.discrete) == 1 and np.allclose(strict.discrete[0], _half_turn(0))
     with pytest.raises(ValueError, match="tolerance"):
         find_symmetries(v, box.faces, tolerance=0.0)
-
-
-def test_surface_samples_cover_the_faces():
-    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    pts = surface_samples(tri, np.array([[0, 1, 2]]), spacing=0.1)
-    rng = np.random.default_rng(0)
-    w = rng.dirichlet(np.ones(3), size=200)
-    probe = w @ tri
-    gaps = np.linalg.norm(probe[:, None] - pts[None], axis=2).min(axis=1)
-    assert gaps.max() <= 0.1 / np.sqrt(3) + 1e-9
-    assert surface_samples(tri, np.array([[0, 1, 2]]), 0.1).tobytes() == pts.tobytes()  # deterministic

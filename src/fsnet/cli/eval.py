@@ -32,6 +32,8 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR  # noqa: E402
 
+OBJECT_MODEL_DATA: tuple[str, ...] = ("fsnet.data.linemod_datamodule.LinemodDataModule",)
+"""The data kinds whose folder holds every object's model (BOP ``models/``): what the ICP refinement fits."""
 EVALUATIONS: dict[str, str] = {
     "fsnet.data.nocs_datamodule.NocsDataModule": "fsnet.inference.nocs_eval",
     "fsnet.data.linemod_datamodule.LinemodDataModule": "fsnet.inference.bop_eval",
@@ -74,8 +76,10 @@ def evaluate(cfg: DictConfig):
 
         retain_freed_memory()
     test_time = OmegaConf.to_container(cfg.test_time, resolve=True) if cfg.get("test_time") else None
+    models = cfg.data.root if cfg.data.get("_target_") in OBJECT_MODEL_DATA else None
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
-                                               device=cfg.device, fuse=cfg.fuse, test_time=test_time)
+                                               device=cfg.device, fuse=cfg.fuse, test_time=test_time,
+                                               object_models=models)
     result = evaluate_config(cfg, estimator)
     fps = result.timing["frames_per_second"]
     print("\n" + result.text)

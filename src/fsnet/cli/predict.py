@@ -55,24 +55,24 @@ def build_parser() -> argparse.ArgumentParser:
                         help="metres per depth unit (default: 0.001 for 16-bit depth, 1 for float depth)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (poses.json, overlays)")
     parser.add_argument("--device", default="cpu", help="where the networks run (cpu, cuda)")
+    parser.add_argument("--object-models", type=Path, metavar="BOP_ROOT",
+                        help="a BOP folder whose models/ holds the objects: what --test-time icp_iterations=N "
+                             "refines the poses against (instance-level checkpoints)")
     parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
                         help="replace the pose checkpoint's test-time choices (sphere_factor, seg_threshold, "
-                             "rotation_green_weight, num_head_points), e.g. rotation_green_weight=0.75")
+                             "rotation_green_weight, num_head_points, icp_iterations, icp_keep_fraction, "
+                             "icp_yaw_steps, icp_yaw_step_deg), e.g. rotation_green_weight=0.75")
     return parser
 
 
 def parse_test_time(items: Sequence[str]) -> dict[str, float]:
     """``NAME=VALUE`` items of ``--test-time`` as a mapping (names checked by the checkpoint's reader)."""
-    choices = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            if not sep:
-                raise ValueError
-            choices[name] = float(value)
-        except ValueError:
-            raise InputError(f"--test-time: expected NAME=NUMBER, got {item!r}") from None
-    return choices
+    from fsnet.inference.checkpoint import parse_test_time_choices
+
+    try:
+        return parse_test_time_choices(items, "--test-time")
+    except ValueError as err:
+        raise InputError(str(err)) from None
 
 
 def frame_pairs(inputs: Sequence[str]) -> list[tuple[str, Path, Path]]:
@@ -164,7 +164,8 @@ def predict(args: argparse.Namespace) -> int:
         raise InputError(f"--depth-scale: expected metres per depth unit > 0, got {args.depth_scale}")
     test_time = parse_test_time(args.test_time)
     retain_freed_memory()  # as fsnet-train: large tensors stop page-faulting (fsnet.utils.allocator)
-    estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device, test_time=test_time)
+    estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device, test_time=test_time,
+                                               object_models=args.object_models)
     camera = resolve_camera(args, estimator.camera)
     K = camera.matrix().numpy()
     frames = []

@@ -30,6 +30,10 @@ test_time:                  # the pose checkpoint's choices that change no weigh
   seg_threshold: null       # object probability above which a point goes to the heads
   rotation_green_weight: null   # green's confidence in the rotation fit (red's: 1 minus it)
   num_head_points: null     # how many segmented points the heads see (max-pooled: above the object's, all)
+  icp_iterations: null      # ICP steps against the object's model after the network (0: off; BOP data only)
+  icp_keep_fraction: null   # share of each object's closest point pairs ICP fits (trimmed ICP)
+  icp_yaw_steps: null       # also start ICP turned about the estimate's y axis, this many steps each way (0: one start)
+  icp_yaw_step_deg: null    # the angle between those starts
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
 threads: null               # torch CPU threads (null: torch's default)

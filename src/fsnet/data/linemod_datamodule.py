@@ -73,6 +73,10 @@ class LinemodDataModule(BopSplitsMixin, NocsDataModule):
         """Per class the evaluation model's vertices, diameter and symmetry (:meth:`BopSplits.evaluation_models`)."""
         return self.splits.evaluation_models()
 
+    def model_surfaces(self, count: int, seed: int = 0) -> list[Any]:
+        """Per class ``count`` points on its model's surface, metres (:meth:`BopSplits.model_surfaces`)."""
+        return self.splits.model_surfaces(count, seed)
+
     def build_dataset(self, split: str, frames: list[BopImage], cfg: PointConfig, train: bool,
                       detections: bool = False) -> BopObjectDataset:
         dets = load_detections(self.detections_path, self.classes.ids) if detections else None

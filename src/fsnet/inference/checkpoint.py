@@ -28,7 +28,7 @@ import copy
 import dataclasses
 import pickle
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,11 +64,17 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "seg_threshold": ("model", "net.seg_threshold", float),
     "rotation_green_weight": ("model", "rotation_green_weight", float),
     "num_head_points": ("model", "net.num_head_points", int),
+    "icp_iterations": ("model", "icp_iterations", int),
+    "icp_keep_fraction": ("model", "icp_keep_fraction", float),
+    "icp_yaw_steps": ("model", "icp_yaw_steps", int),
+    "icp_yaw_step_deg": ("model", "icp_yaw_step_deg", float),
 }
 """The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
 data: name -> (the part of the description, the dotted key in it, the value's type). In a training config each
 lives at ``<part>.<key>`` (``data.test_points.sphere_factor``, ``model.net.seg_threshold``, ...). The heads pool
-their points by a max, so ``num_head_points`` only says how many of the segmented points they see."""
+their points by a max, so ``num_head_points`` only says how many of the segmented points they see; the ``icp_*``
+choices refine the poses against the objects' models (:class:`fsnet.geometry.icp.IcpRefinement`, instance-level
+data only)."""
 
 
 class CheckpointError(ValueError):
@@ -250,6 +256,25 @@ def check_training_checkpoint(path: str | Path, kind: str | None) -> None:
     description = _description(path, content)
     if description is not None:
         _check_kind(path, description["kind"], kind, "ckpt_path")
+
+
+def parse_test_time_choices(items: Sequence[str], option: str = "test-time choices") -> dict[str, float]:
+    """``NAME=NUMBER`` items (a command line's) as a mapping for :func:`with_test_time_choices`, which checks the
+    names and the whole numbers.
+
+    Raises:
+        ValueError: an item that is not ``NAME=NUMBER`` (the message starts with ``option``).
+    """
+    choices = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            choices[name] = float(value)
+        except ValueError:
+            raise ValueError(f"{option}: expected NAME=NUMBER, got {item!r}") from None
+    return choices
 
 
 def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str, Any]) -> CheckpointContents:

@@ -27,11 +27,13 @@ import numpy as np
 import torch
 
 from fsnet.constants import DEPTH_UNIT_M
+from fsnet.data.components.bop_splits import model_surfaces
 from fsnet.data.components.letterbox import letterbox_input
 from fsnet.data.components.nocs_objects import collate_samples
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.data.components.object_items import ObjectQuery, evaluation_generator, object_item
 from fsnet.data.components.points import PointConfig
+from fsnet.formats.bop import BopLayout
 from fsnet.formats.detections import detections_from_prediction
 from fsnet.geometry.camera import Camera
 from fsnet.geometry.checks import check_intrinsics
@@ -178,13 +180,17 @@ class PoseEstimator:
     @classmethod
     def from_checkpoints(cls, pose: str | Path, detector: str | Path | None = None,
                          device: str | torch.device = "cpu", fuse: bool = True,
-                         test_time: Mapping[str, Any] | None = None) -> PoseEstimator:
+                         test_time: Mapping[str, Any] | None = None,
+                         object_models: str | Path | None = None) -> PoseEstimator:
         """An estimator from self-describing checkpoints (:mod:`fsnet.inference.checkpoint`): no config needed.
 
         Args:
             test_time: test-time choices that replace the pose checkpoint's
                 (:data:`fsnet.inference.checkpoint.TEST_TIME_CHOICES`, e.g. ``{"rotation_green_weight": 0.75}``;
                 None values keep the recorded ones).
+            object_models: a BOP folder whose ``models/`` holds the checkpoint's objects: the models the ICP
+                refinement fits (``icp_iterations`` > 0; instance-level checkpoints only). Read only when the
+                refinement is on.
 
         Raises:
             CheckpointError: a checkpoint is unusable (the message names the file and the problem).
@@ -203,7 +209,15 @@ class PoseEstimator:
             if not isinstance(image_size, (list, tuple)) or len(image_size) != 2:
                 raise CheckpointError(f"{det_ckpt.path}: the description lacks the detector's image_size")
             detector_module = build_module(det_ckpt)
-        return cls(build_module(pose_ckpt), points, pose_ckpt.data.get("seed", 0), detector_module, image_size,
+        pose_module = build_module(pose_ckpt)
+        refinement = getattr(pose_module, "refinement", None)
+        if refinement is not None and refinement.enabled:
+            ids = list(pose_module.classes.ids)
+            source = None if object_models is None else (
+                lambda count: model_surfaces(BopLayout(object_models), ids, count))
+            pose_module.set_model_surfaces(source, "give object_models, a BOP folder whose models/ holds the "
+                                                   "checkpoint's objects, or icp_iterations 0")
+        return cls(pose_module, points, pose_ckpt.data.get("seed", 0), detector_module, image_size,
                    pose_ckpt.data.get("intrinsics"), device, fuse)
 
     # ---------------------------------------------------------------------------------------- stages

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
 from torch import nn
 
 from fsnet.data.components.object_classes import ObjectClasses
+from fsnet.geometry.icp import IcpRefinement
 from fsnet.metrics.reconstruction import ReconstructionError
 from fsnet.models.losses import LOSS_TERMS, FSNetLoss
 from fsnet.models.pose_module import STAGES, PoseModule
@@ -33,6 +35,11 @@ class FSNetModule(PoseModule):
         rotation_method: ``svd`` or ``orthogonal``: rotation from the two vectors at inference.
         rotation_green_weight: green's confidence in that fit, red's ``1 - rotation_green_weight`` (0.5: alike,
             the reference); a test-time choice.
+        icp_iterations: refine every evaluated pose by this many ICP steps against the object's model (0: FS-Net's
+            poses as they are; instance-level data only, whose DataModule has ``model_surfaces``); with
+            ``icp_keep_fraction``, ``icp_yaw_steps`` and ``icp_yaw_step_deg``
+            (:class:`fsnet.geometry.icp.IcpRefinement`) and
+            ``icp_model_points`` points per model surface. Test-time choices: no weight depends on them.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
             (the predicted segmentation in evaluation).
         shape_ckpt: a pose checkpoint whose shape part starts this network, or None.
@@ -48,9 +55,16 @@ class FSNetModule(PoseModule):
 
     def __init__(self, net: nn.Module, loss: FSNetLoss, optimizer: Callable, scheduler: Callable | None = None,
                  rotation_method: str = "svd", rotation_green_weight: float = 0.5, heads_on_gt_mask: bool = True,
-                 shape_ckpt: str | None = None, residual_ckpt: str | None = None) -> None:
+                 shape_ckpt: str | None = None, residual_ckpt: str | None = None, icp_iterations: int = 0,
+                 icp_keep_fraction: float = 1.0, icp_yaw_steps: int = 0, icp_yaw_step_deg: float = 30.0,
+                 icp_model_points: int = 2000) -> None:
         super().__init__(optimizer, scheduler)
         check_green_weight(rotation_green_weight)
+        self.refinement = IcpRefinement(icp_iterations, icp_keep_fraction, icp_yaw_steps, icp_yaw_step_deg)
+        if icp_model_points < 1:
+            raise ValueError(f"icp_model_points: expected a count >= 1, got {icp_model_points}")
+        self.model_surfaces: torch.Tensor | None = None
+        """(C, S, 3) metres: per class points on its model's surface, for the refinement (from the DataModule)."""
         # Plain values only: checkpoints must load with torch.load(weights_only=True).
         self.save_hyperparameters(logger=False, ignore=["net", "loss", "optimizer", "scheduler"])
         self.net = net
@@ -64,6 +78,25 @@ class FSNetModule(PoseModule):
         super().setup(stage)
         if self.reconstruction["val"].class_names != self.classes.names:
             self.reconstruction = nn.ModuleDict({s: ReconstructionError(self.classes.names) for s in STAGES})
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if self.refinement.enabled and datamodule is not None:
+            self.set_model_surfaces(getattr(datamodule, "model_surfaces", None),
+                                    f"{type(datamodule).__name__} has none (only instance-level BOP data has); set "
+                                    "model.icp_iterations=0")
+
+    def set_model_surfaces(self, source: Callable[[int], Sequence[Any]] | None, missing: str = "") -> None:
+        """Take the points of every class's model surface that the refinement fits from ``source(count)`` (per
+        class a (count, 3) array, metres: a BOP DataModule's ``model_surfaces``, or
+        :func:`fsnet.data.components.bop_splits.model_surfaces` of a folder).
+
+        Raises:
+            ValueError: ``source`` is None (category-level data has no models); the message ends with ``missing``.
+        """
+        if source is None:
+            raise ValueError(f"icp_iterations={self.refinement.iterations}: refining poses needs every object's "
+                             f"model; {missing}")
+        surfaces = source(self.hparams.icp_model_points)
+        self.model_surfaces = torch.stack([torch.as_tensor(np.asarray(s), dtype=torch.float32) for s in surfaces])
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         mask = batch["labels"] == 1 if self.training and self.hparams.heads_on_gt_mask else None
@@ -152,6 +185,15 @@ class FSNetModule(PoseModule):
     def poses(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """``R (B, 3, 3)``, ``T (B, 3)`` metres and ``size (B, 3)`` metres from a batch's network outputs: the
         one rule that testing, ``predict_step`` and :class:`fsnet.inference.PoseEstimator` share."""
-        return predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
+        pose = predict_pose(outputs, batch["category"], batch["mean_size"], self.hparams.rotation_method,
                             symmetric=self.circular(batch["category"]),
                             green_weight=self.hparams.rotation_green_weight)
+        if self.refinement.enabled:
+            if self.model_surfaces is None:
+                raise ValueError(f"model.icp_iterations={self.refinement.iterations}: no model surfaces to refine "
+                                 "against (set_model_surfaces; instance-level data only)")
+            surfaces = self.model_surfaces.to(device=batch["points"].device, dtype=batch["points"].dtype)
+            pose["R"], pose["T"] = self.refinement(batch["points"], outputs["head_mask"],
+                                                   surfaces[batch["category"]], pose["R"].to(surfaces.dtype),
+                                                   pose["T"].to(surfaces.dtype))
+        return pose

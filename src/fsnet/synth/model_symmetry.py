@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fsnet.formats.bop.models_info import max_pairwise_distance
+from fsnet.geometry.surface import surface_samples
 
 AXES: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 DISCRETE_ORDERS: tuple[int, ...] = (2, 3, 4, 6)
@@ -64,23 +65,6 @@ def axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     R = np.eye(3) + np.sin(angle_rad) * K + (1.0 - np.cos(angle_rad)) * (K @ K)
     snapped = np.round(R)
     return np.where(np.abs(R - snapped) < 1e-12, snapped, R) + 0.0
-
-
-def surface_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
-    """Points on every face, no farther than about ``spacing`` apart (a barycentric grid per face, so the
-    sample is deterministic), plus the vertices. (N, 3) float64."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[np.asarray(faces, dtype=np.int64)]
-    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
-    steps = np.maximum(np.ceil(edges / spacing).astype(np.int64), 1)
-    out = [v]
-    for n in np.unique(steps):
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = i + j <= n
-        w = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], axis=1) / n  # (P, 3) barycentric
-        sel = tri[steps == n]  # (F_n, 3, 3)
-        out.append(np.einsum("pk,fkc->fpc", w, sel).reshape(-1, 3))
-    return np.concatenate(out)
 
 
 class SymmetryTester:

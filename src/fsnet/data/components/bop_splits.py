@@ -19,10 +19,14 @@ from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from fsnet.data.components.object_classes import DEFAULT_CONTINUOUS_STEPS, ObjectClasses
 from fsnet.data.components.splits import ALL_SETS, STAGE_SETS, split_lists
 from fsnet.formats.bop import BOP_UNIT_M, BopImage, BopLayout
 from fsnet.formats.bop.paths import TEST_TARGETS_FILE
+from fsnet.formats.bop.ply import read_ply
+from fsnet.geometry.surface import surface_points
 
 LINEMOD_OBJECTS: tuple[int, ...] = (1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15)
 """The 13 LINEMOD objects of the papers (3, the bowl, and 7, the cup, left out); 10 and 11 are symmetric."""
@@ -141,6 +145,29 @@ class BopSplits:
         return {"model_points": [self.layout.model_points(c.class_id) * BOP_UNIT_M for c in self.classes],
                 "diameters": [c.diameter for c in self.classes], "symmetric": [c.symmetric for c in self.classes],
                 "names": list(self.classes.names)}
+
+    def model_surfaces(self, count: int, seed: int = 0) -> list[np.ndarray]:
+        """Per class ``count`` points on its model's surface (:func:`model_surfaces`)."""
+        return model_surfaces(self.layout, [c.class_id for c in self.classes], count, seed)
+
+
+def model_surfaces(layout: BopLayout, obj_ids: Sequence[int], count: int, seed: int = 0) -> list[np.ndarray]:
+    """Per object ``count`` points even by area on its model's surface (``models/``; metres, float32): what pose
+    refinement fits (:func:`fsnet.geometry.surface.surface_points`).
+
+    Raises:
+        FileNotFoundError: an object without a model file. ValueError: a model without faces.
+    """
+    surfaces = []
+    for obj_id in obj_ids:
+        path = layout.model_path(obj_id)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no model of object {obj_id} to refine its poses against")
+        mesh = read_ply(path)
+        if len(mesh.faces) == 0:
+            raise ValueError(f"{path}: the model has no faces; refining poses against it needs a surface")
+        surfaces.append(surface_points(mesh.vertices * BOP_UNIT_M, mesh.faces, count, seed).astype(np.float32))
+    return surfaces
 
 
 class BopSplitsMixin:

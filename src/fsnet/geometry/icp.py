@@ -1,0 +1,146 @@
+"""Pose refinement by ICP against an object's model, for instance-level data (the model of every object known).
+
+FS-Net's poses come from the network alone. On instance-level data the object's own model is known, so the
+estimate can be pulled onto the observed points: point-to-point ICP from the segmented object points to the
+model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
+and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
+turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
+leaves the smallest mean distance. ``docs/design_decisions.md`` records the measurements that chose the defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from fsnet.geometry.rotation import axis_angle_to_matrix
+
+
+def rigid_fit(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rotation and translation that best map ``source`` onto ``target`` in the weighted least-squares sense
+    (Kabsch, with the reflection case excluded): ``argmin sum_i w_i |R s_i + t - p_i|^2``.
+
+    Args:
+        source, target: (B, N, 3) corresponding points.
+        weights: (B, N) non-negative; a row of zeros gives the identity.
+
+    Returns:
+        ``(R (B, 3, 3), t (B, 3))``.
+    """
+    w = weights.to(source.dtype)[..., None]
+    total = w.sum(dim=1).clamp_min(torch.finfo(source.dtype).tiny)
+    source_mean = (w * source).sum(dim=1) / total
+    target_mean = (w * target).sum(dim=1) / total
+    covariance = ((source - source_mean[:, None]) * w).transpose(1, 2) @ (target - target_mean[:, None])
+    U, _, Vh = torch.linalg.svd(covariance)
+    V, Ut = Vh.transpose(1, 2), U.transpose(1, 2)
+    flip = torch.ones(len(source), 3, dtype=source.dtype, device=source.device)
+    flip[:, 2] = torch.sign(torch.det(V @ Ut))
+    R = V @ torch.diag_embed(flip) @ Ut
+    empty = weights.sum(dim=1) == 0
+    R = torch.where(empty[:, None, None], torch.eye(3, dtype=R.dtype, device=R.device), R)
+    t = target_mean - (R @ source_mean[..., None])[..., 0]
+    return R, torch.where(empty[:, None], torch.zeros_like(t), t)
+
+
+def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
+        iterations: int, keep_fraction: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Point-to-point ICP of the model onto the observed points, every object of the batch at once.
+
+    Each iteration pairs every observed object point with the nearest model point under the current pose, keeps
+    the ``keep_fraction`` closest pairs of the object (trimmed ICP: segmentation errors and sensor outliers go),
+    and composes the pose with the rigid fit of those pairs. The observed side is the one that is partial, so the
+    pairs go from observed points to the model and never the other way.
+
+    Args:
+        points: (B, N, 3) observed points, camera frame, metres.
+        mask: (B, N) bool, the object points (a row without any keeps its pose).
+        model_points: (B, S, 3) points on each object's model surface, model frame, metres.
+        R, T: (B, 3, 3), (B, 3) metres, the starting model-to-camera pose.
+        iterations: ICP steps.
+        keep_fraction: share of each object's pairs used per step, in (0, 1].
+
+    Returns:
+        ``(R, T, residual)``: the refined pose and (B,) the mean distance of the kept pairs at the last step
+        (metres; inf for a row without object points).
+    """
+    if not 0.0 < keep_fraction <= 1.0:
+        raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {keep_fraction}")
+    inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
+    count = mask.sum(dim=1)
+    keep = (count.to(points.dtype) * keep_fraction).ceil().long().clamp(min=1)
+    residual = torch.full((len(points),), float("inf"), dtype=points.dtype, device=points.device)
+    for _ in range(iterations):
+        placed = model_points @ R.transpose(1, 2) + T[:, None]
+        distance, nearest = torch.cdist(points, placed).min(dim=2)  # (B, N)
+        distance = torch.where(mask, distance, inf)
+        cut = distance.sort(dim=1).values.gather(1, (keep - 1).clamp(max=points.shape[1] - 1)[:, None])
+        pairs = mask & (distance <= cut)
+        matched = placed.gather(1, nearest[..., None].expand(-1, -1, 3))
+        dR, dt = rigid_fit(matched, points, pairs)
+        R, T = dR @ R, (dR @ T[..., None])[..., 0] + dt
+        kept = pairs.sum(dim=1)
+        residual = torch.where(pairs, distance, torch.zeros_like(distance)).sum(dim=1) / kept.clamp(min=1)
+        residual = torch.where(kept > 0, residual, inf)
+    return R, T, residual
+
+
+@dataclass(frozen=True)
+class IcpRefinement:
+    """ICP from the estimate and from turns of it about its own y (green) axis; the start whose fit ends with
+    the smallest residual wins (:func:`icp`).
+
+    Args:
+        iterations: ICP steps per start (0: no refinement, FS-Net's poses as they are).
+        keep_fraction: share of the pairs kept per step (trimmed ICP).
+        yaw_steps: also start from the estimate turned about its y axis by ``k * yaw_step_deg``, k = +-1 ..
+            +-yaw_steps (0: the estimate alone; 2 with 30 degrees: 0, +-30, +-60).
+        yaw_step_deg: the angle between neighbouring starts.
+    """
+
+    iterations: int = 0
+    keep_fraction: float = 1.0
+    yaw_steps: int = 0
+    yaw_step_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ValueError(f"icp iterations: expected a count >= 0, got {self.iterations}")
+        if not 0.0 < self.keep_fraction <= 1.0:
+            raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {self.keep_fraction}")
+        if self.yaw_steps < 0:
+            raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
+        if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
+            raise ValueError(f"icp yaw_step_deg: the farthest start ({self.yaw_steps} x {self.yaw_step_deg} "
+                             "degrees) must lie in (0, 180]")
+
+    @property
+    def enabled(self) -> bool:
+        return self.iterations > 0
+
+    def starts(self) -> tuple[float, ...]:
+        """The turns about y (radians) ICP starts from."""
+        turns = [0.0]
+        for k in range(1, self.yaw_steps + 1):
+            turns += [math.radians(k * self.yaw_step_deg), -math.radians(k * self.yaw_step_deg)]
+        return tuple(turns)
+
+    def __call__(self, points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor,
+                 T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s."""
+        if not self.enabled or len(points) == 0:
+            return R, T
+        best_R, best_T, best = R, T, None
+        for angle in self.starts():
+            start = R if angle == 0.0 else axis_angle_to_matrix(R[:, :, 1], angle) @ R
+            R_i, T_i, residual = icp(points, mask, model_points, start, T, self.iterations, self.keep_fraction)
+            if best is None:
+                best_R, best_T, best = R_i, T_i, residual
+                continue
+            better = residual < best
+            best_R = torch.where(better[:, None, None], R_i, best_R)
+            best_T = torch.where(better[:, None], T_i, best_T)
+            best = torch.minimum(best, residual)
+        return best_R, best_T

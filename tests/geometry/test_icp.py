@@ -1,0 +1,126 @@
+import math
+
+import pytest
+import torch
+
+from fsnet.geometry.icp import IcpRefinement, icp, rigid_fit
+from fsnet.geometry.rotation import axis_angle_to_matrix, geodesic_angle, random_rotation
+
+
+def _box_surface(size, centre, n, generator):
+    """n points on the surface of an axis-aligned box (metres)."""
+    size, centre = torch.tensor(size), torch.tensor(centre)
+    p = (torch.rand(n, 3, generator=generator, dtype=torch.float64) - 0.5) * size
+    face = torch.randint(0, 3, (n,), generator=generator)
+    side = torch.randint(0, 2, (n,), generator=generator).double() - 0.5
+    p[torch.arange(n), face] = side * size[face]
+    return p + centre
+
+
+def _object(generator):
+    """An asymmetric object: a 12 x 6 x 4 cm block with a 4 x 4 x 3 cm bump on one end of its top."""
+    return torch.cat([_box_surface((0.12, 0.06, 0.04), (0.0, 0.0, 0.0), 1500, generator),
+                      _box_surface((0.04, 0.03, 0.04), (0.04, 0.045, 0.0), 500, generator)])
+
+
+def _observation(model, R, T, generator, noise=0.0005):
+    """The camera-facing half of the placed model with sensor noise, and an object mask (all True)."""
+    placed = model @ R.T + T
+    front = placed[:, 2] < placed[:, 2].median()
+    seen = placed[front]
+    return seen + noise * torch.randn(seen.shape, generator=generator, dtype=seen.dtype)
+
+
+def test_rigid_fit_recovers_a_transform_and_ignores_zero_weights():
+    g = torch.Generator().manual_seed(0)
+    source = torch.randn(2, 50, 3, generator=g, dtype=torch.float64)
+    R = random_rotation(2, generator=g, dtype=torch.float64)
+    t = torch.randn(2, 3, generator=g, dtype=torch.float64)
+    target = source @ R.transpose(1, 2) + t[:, None]
+    weights = torch.ones(2, 50, dtype=torch.float64)
+    target[:, :5] += 10.0  # outliers, weighted out
+    weights[:, :5] = 0.0
+    R_fit, t_fit = rigid_fit(source, target, weights)
+    assert torch.allclose(R_fit, R, atol=1e-10) and torch.allclose(t_fit, t, atol=1e-10)
+    R_none, t_none = rigid_fit(source, target, torch.zeros(2, 50, dtype=torch.float64))
+    assert torch.equal(R_none, torch.eye(3, dtype=torch.float64).expand(2, 3, 3)) and torch.all(t_none == 0)
+
+
+def test_icp_pulls_a_turned_and_shifted_estimate_onto_the_observation():
+    g = torch.Generator().manual_seed(1)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.05, -0.02, 0.7], dtype=torch.float64)
+    points = _observation(model, R_true, T_true, g)[None]
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    R0 = axis_angle_to_matrix(R_true[:, 1], math.radians(15.0)) @ R_true
+    T0 = T_true + torch.tensor([0.01, 0.0, -0.01], dtype=torch.float64)
+    R, T, residual = icp(points, mask, model[None], R0[None], T0[None], iterations=30)
+    assert math.degrees(geodesic_angle(R, R_true[None]).item()) < 1.0
+    assert (T[0] - T_true).norm() < 0.002
+    assert residual.item() < 0.002
+    _, _, start = icp(points, mask, model[None], R0[None], T0[None], iterations=1)
+    assert start.item() > residual.item()
+
+
+def test_trimming_drops_background_points():
+    g = torch.Generator().manual_seed(2)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64)
+    seen = _observation(model, R_true, T_true, g)
+    clutter = T_true + 0.02 + 0.05 * torch.rand(len(seen) // 5, 3, generator=g, dtype=torch.float64)  # 17 %
+    points = torch.cat([seen, clutter])[None]
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    R0 = axis_angle_to_matrix(R_true[:, 1], math.radians(8.0)) @ R_true
+    errors = {}
+    for keep in (1.0, 0.8):
+        R, T, _ = icp(points, mask, model[None], R0[None], T_true[None], iterations=30, keep_fraction=keep)
+        errors[keep] = (T[0] - T_true).norm().item()
+    assert errors[0.8] < 0.002 < errors[1.0]
+
+
+def test_refinement_keeps_the_start_with_the_smallest_residual():
+    g = torch.Generator().manual_seed(3)
+    model = _object(g)
+    R_true = random_rotation(4, generator=g, dtype=torch.float64)
+    T_true = torch.tensor([[0.0, 0.0, 0.6]], dtype=torch.float64).expand(4, 3)
+    points = torch.stack([_observation(model, R_true[i], T_true[i], g)[:700] for i in range(4)])
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    # Estimates turned about their y axis by 0, 40, 70 and 100 degrees.
+    turns = torch.tensor([0.0, 40.0, 70.0, 100.0], dtype=torch.float64)
+    R0 = axis_angle_to_matrix(R_true[:, :, 1], torch.deg2rad(turns)) @ R_true
+    models = model[None].expand(4, -1, -1)
+    refine = IcpRefinement(iterations=20, yaw_steps=1, yaw_step_deg=60.0)
+    R, T = refine(points, mask, models, R0, T_true)
+    residuals = []
+    for angle in refine.starts():
+        start = axis_angle_to_matrix(R0[:, :, 1], angle) @ R0
+        residuals.append(icp(points, mask, models, start, T_true, 20)[2])
+    best = torch.stack(residuals).argmin(dim=0)
+    for i in range(4):
+        angle = refine.starts()[int(best[i])]
+        start = axis_angle_to_matrix(R0[i : i + 1, :, 1], angle) @ R0[i : i + 1]
+        R_i, T_i, _ = icp(points[i : i + 1], mask[i : i + 1], models[i : i + 1], start, T_true[i : i + 1], 20)
+        assert torch.allclose(R[i], R_i[0], atol=1e-9) and torch.allclose(T[i], T_i[0], atol=1e-9)
+    # The 70 degree error is beyond one start's reach but within the turned starts'.
+    single = IcpRefinement(iterations=20)(points, mask, models, R0, T_true)[0]
+    assert math.degrees(geodesic_angle(R[2:3], R_true[2:3]).item()) < 2.0
+    assert math.degrees(geodesic_angle(single[2:3], R_true[2:3]).item()) > 10.0
+
+
+def test_no_iterations_change_nothing_and_bad_settings_are_refused():
+    R, T = torch.eye(3)[None], torch.zeros(1, 3)
+    points, mask = torch.rand(1, 10, 3), torch.ones(1, 10, dtype=torch.bool)
+    R_out, T_out = IcpRefinement(iterations=0)(points, mask, torch.rand(1, 20, 3), R, T)
+    assert R_out is R and T_out is T
+    with pytest.raises(ValueError, match="keep_fraction"):
+        IcpRefinement(iterations=5, keep_fraction=0.0)
+    with pytest.raises(ValueError, match="iterations"):
+        IcpRefinement(iterations=-1)
+    with pytest.raises(ValueError, match="yaw_step_deg"):
+        IcpRefinement(iterations=5, yaw_steps=4, yaw_step_deg=50.0)
+    with pytest.raises(ValueError, match="yaw_steps"):
+        IcpRefinement(iterations=5, yaw_steps=-1)
+    starts = IcpRefinement(iterations=5, yaw_steps=2, yaw_step_deg=30.0).starts()
+    assert [round(math.degrees(a), 9) for a in starts] == [0.0, 30.0, -30.0, 60.0, -60.0]
