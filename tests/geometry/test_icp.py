@@ -61,6 +61,12 @@ def test_icp_pulls_a_turned_and_shifted_estimate_onto_the_observation():
     assert residual.item() < 0.002
     _, _, start = icp(points, mask, model[None], R0[None], T0[None], iterations=1)
     assert start.item() > residual.item()
+    # The compiled nearest-point kernel (float32 on the CPU) and the torch path (distances by a matrix product,
+    # which round differently in float32: near-ties may pair otherwise) give the same fit.
+    single = [t.float()[None] for t in (points[0], model, R0, T0)]
+    fast = icp(single[0], mask, single[1], single[2], single[3], iterations=10, backend="auto")
+    plain = icp(single[0], mask, single[1], single[2], single[3], iterations=10, backend="torch")
+    assert all(torch.allclose(a, b, atol=1e-3) for a, b in zip(fast, plain, strict=True))
 
 
 def test_trimming_drops_background_points():

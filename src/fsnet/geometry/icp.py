@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from fsnet.geometry.rotation import axis_angle_to_matrix
+from fsnet.ops.nearest import nearest_index
 
 
 def rigid_fit(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -46,7 +47,8 @@ def rigid_fit(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor)
 
 
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
-        iterations: int, keep_fraction: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        iterations: int, keep_fraction: float = 1.0,
+        backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Point-to-point ICP of the model onto the observed points, every object of the batch at once.
 
     Each iteration pairs every observed object point with the nearest model point under the current pose, keeps
@@ -61,6 +63,7 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         R, T: (B, 3, 3), (B, 3) metres, the starting model-to-camera pose.
         iterations: ICP steps.
         keep_fraction: share of each object's pairs used per step, in (0, 1].
+        backend: how the nearest model points are found (:func:`fsnet.ops.nearest.nearest_index`).
 
     Returns:
         ``(R, T, residual)``: the refined pose and (B,) the mean distance of the kept pairs at the last step
@@ -74,11 +77,11 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
     residual = torch.full((len(points),), float("inf"), dtype=points.dtype, device=points.device)
     for _ in range(iterations):
         placed = model_points @ R.transpose(1, 2) + T[:, None]
-        distance, nearest = torch.cdist(points, placed).min(dim=2)  # (B, N)
-        distance = torch.where(mask, distance, inf)
+        # The compiled nearest-point kernel where it runs: no (B, N, S) distance matrix.
+        matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
+        distance = torch.where(mask, (points - matched).norm(dim=-1), inf)  # (B, N)
         cut = distance.sort(dim=1).values.gather(1, (keep - 1).clamp(max=points.shape[1] - 1)[:, None])
         pairs = mask & (distance <= cut)
-        matched = placed.gather(1, nearest[..., None].expand(-1, -1, 3))
         dR, dt = rigid_fit(matched, points, pairs)
         R, T = dR @ R, (dR @ T[..., None])[..., 0] + dt
         kept = pairs.sum(dim=1)

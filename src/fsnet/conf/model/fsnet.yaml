@@ -8,6 +8,12 @@ heads_on_gt_mask: true      # training: rotation/residual heads on the ground-tr
 shape_ckpt: null            # a pose checkpoint whose shape part (encoder, seg/recon, rotation) starts the network
 residual_ckpt: null         # a residual checkpoint (+experiment=residual) whose residual part starts the network
                             # (both: the two-stage recipe's combination, README "Two stages")
+icp_iterations: 0           # test time, instance-level data only: ICP steps against the object's model after the
+                            # network (0: off, the paper; fsnet.geometry.icp)
+icp_keep_fraction: 1.0      # share of each object's closest point pairs fitted per step (trimmed ICP)
+icp_yaw_steps: 0            # also start ICP turned about the estimate's y axis, this many steps each way
+icp_yaw_step_deg: 30.0      # the angle between those starts
+icp_model_points: 2000      # points per model surface ICP fits
 
 net:
   _target_: fsnet.models.components.fsnet_net.FSNet
