@@ -141,10 +141,14 @@ def test_eval_on_the_detectors_boxes(linemod_ckpt, tiny_bop, tmp_path):
     assert result.metrics["num_estimates"] == len(estimates)
 
 
-def test_icp_refinement_pulls_the_poses_onto_the_object_models(gt_eval, linemod_ckpt, tiny_bop, tmp_path):
-    refined = evaluate(eval_config(f"pose_ckpt={linemod_ckpt}", f"data.root={tiny_bop[0]}", f"out={tmp_path}",
-                                   "draw_frames=0", "test_time.icp_iterations=20"))
+@pytest.fixture(scope="module")
+def icp_eval(linemod_ckpt, tiny_bop, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval_bop_icp")
+    return evaluate(eval_config(f"pose_ckpt={linemod_ckpt}", f"data.root={tiny_bop[0]}", f"out={out}",
+                                "draw_frames=0", "test_time.icp_iterations=20"))
 
+
+def test_icp_refinement_pulls_the_poses_onto_the_object_models(gt_eval, icp_eval):
     def translation_errors(out):
         errors = {}
         for e in read_results(out / "results.csv"):
@@ -152,12 +156,27 @@ def test_icp_refinement_pulls_the_poses_onto_the_object_models(gt_eval, linemod_
             errors[(e.scene_id, e.im_id, e.obj_id)] = float(np.linalg.norm(np.asarray(e.t) - np.asarray(truth)))
         return errors
 
-    before, after = translation_errors(gt_eval.out), translation_errors(refined.out)
+    before, after = translation_errors(gt_eval.out), translation_errors(icp_eval.out)
     assert before.keys() == after.keys()
     # One epoch of a tiny network places the boxes 2-3 cm off; fitted to their surfaces they come closer (not to
     # the millimetre: the tiny data's depth is one flat rectangle per box and its segmentation is poor).
     assert np.mean(list(after.values())) < 0.8 * np.mean(list(before.values()))
-    assert refined.metrics["add_s"]["mean"] >= gt_eval.metrics["add_s"]["mean"]
+    assert icp_eval.metrics["add_s"]["mean"] >= gt_eval.metrics["add_s"]["mean"]
+
+
+def test_fsnet_train_testing_with_icp_equals_fsnet_eval_and_scores_the_refined_translation(icp_eval, linemod_ckpt,
+                                                                                           tiny_bop, tmp_path):
+    from fsnet.cli.train import train
+
+    def test_run(name, *extra):
+        train(linemod_pose_config(tiny_bop[0], tmp_path / name, "train=false", f"ckpt_path={linemod_ckpt}", *extra))
+        return json.loads((tmp_path / name / "run" / "metrics.json").read_text())  # the test's document
+
+    plain, refined = test_run("plain"), test_run("icp", "model.icp_iterations=20")
+    assert refined["add_s"] == pytest.approx(icp_eval.metrics["add_s"], abs=1e-9)
+    assert refined["add_s_auc"] == pytest.approx(icp_eval.metrics["add_s_auc"], abs=1e-6)
+    error = "translation_error_cm"  # of the final poses: the refined ones
+    assert refined["residual_error"][error]["mean"] < plain["residual_error"][error]["mean"]
 
 
 def test_icp_refinement_needs_the_object_models(linemod_ckpt, pose_ckpt):

@@ -156,12 +156,14 @@ class PoseModule(L.LightningModule):
         rotations, the batch's poses for the epoch's NOCS metric or ADD(-S). Returns the poses (None without
         rotations)."""
         has_target = batch["has_target"]
-        size = predict_size(outputs["size_residual"], batch["mean_size"])
-        self.residual_error[stage].update(outputs["translation"][has_target], batch["T"][has_target],
+        # With rotations the errors are the final pose's (a refinement may move the translation).
+        pose = self.poses(outputs, batch) if self.has_rotation else None
+        translation = outputs["translation"] if pose is None else pose["T"]
+        size = predict_size(outputs["size_residual"], batch["mean_size"]) if pose is None else pose["size"]
+        self.residual_error[stage].update(translation[has_target], batch["T"][has_target],
                                           size[has_target], batch["size"][has_target], batch["category"][has_target])
-        if not self.has_rotation:
+        if pose is None:
             return None
-        pose = self.poses(outputs, batch)
         if self.evaluation == "add":
             self.add_evaluation[stage].add(batch, pose["R"], pose["T"])
             return pose
