@@ -56,6 +56,22 @@ def test_test_time_choices_reach_the_estimator(frames, args, tmp_path, monkeypat
     assert given == [{"rotation_green_weight": 0.75, "sphere_factor": 1.2}]
 
 
+def test_icp_refinement_without_object_models_is_refused_in_one_line(frames, args, tmp_path, capsys, monkeypatch):
+    import fsnet.inference.pose_estimator as pose_estimator
+
+    frame = frames[0]
+    argv = [str(frame.color_path), str(frame.depth_path), *args, "--test-time", "icp_iterations=5"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "refining poses needs every object's model; give object_models" in err and len(err.splitlines()) == 1
+    given = []
+    real = pose_estimator.PoseEstimator.from_checkpoints.__func__
+    monkeypatch.setattr(pose_estimator.PoseEstimator, "from_checkpoints",
+                        classmethod(lambda cls, *a, **k: given.append(k.get("object_models")) or real(cls, *a, **k)))
+    assert main([*argv, "--object-models", str(tmp_path)]) == 2  # a NOCS checkpoint's objects have no BOP models
+    assert given == [tmp_path] and "obj_000001.ply: no model of object 1" in capsys.readouterr().err
+
+
 def test_a_folder_of_pairs_gives_one_entry_per_frame(frames, args, tmp_path):
     folder = tmp_path / "in"
     folder.mkdir()

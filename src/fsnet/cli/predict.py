@@ -145,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return predict(args)
-    except ValueError as err:  # InputError, CheckpointError and the estimator's checks: the message says it all
+    except (ValueError, FileNotFoundError) as err:  # bad input, checkpoint or estimator settings; a missing model
         print(f"fsnet-predict: error: {err}", file=sys.stderr)
         return 2
 
