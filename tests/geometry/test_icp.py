@@ -130,3 +130,4 @@ def test_no_iterations_change_nothing_and_bad_settings_are_refused():
         IcpRefinement(iterations=5, yaw_steps=-1)
     starts = IcpRefinement(iterations=5, yaw_steps=2, yaw_step_deg=30.0).starts()
     assert [round(math.degrees(a), 9) for a in starts] == [0.0, 30.0, -30.0, 60.0, -60.0]
+    assert len(IcpRefinement(iterations=5, yaw_steps=6, yaw_step_deg=30.0).starts()) == 12  # the full circle

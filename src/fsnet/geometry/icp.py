@@ -127,7 +127,8 @@ class IcpRefinement:
         """The turns about y (radians) ICP starts from."""
         turns = [0.0]
         for k in range(1, self.yaw_steps + 1):
-            turns += [math.radians(k * self.yaw_step_deg), -math.radians(k * self.yaw_step_deg)]
+            angle = math.radians(k * self.yaw_step_deg)
+            turns += [angle] if k * self.yaw_step_deg == 180.0 else [angle, -angle]  # a half turn is one start
         return tuple(turns)
 
     def __call__(self, points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor,
