@@ -13,7 +13,8 @@ choice at a time around the run's values:
   predicted vectors, the red (x) one's 1 minus it (0.5: both alike, the reference's fit);
 - ``model.net.num_head_points``: how many of the segmented points the heads see (they pool by a max, so a count
   above the object's points shows them all);
-- ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``: ICP
+- ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``,
+  ``model.icp_select_after``: ICP
   refinement of the poses against the objects' models (instance-level data only;
   :class:`fsnet.geometry.icp.IcpRefinement`).
 
@@ -63,11 +64,12 @@ DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "seg_threshold": [0.3, 0.4, 0.5, 0.6, 0.7],
                                          "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": [],
                                          "icp_iterations": [], "icp_keep_fraction": [], "icp_yaw_steps": [],
-                                         "icp_yaw_step_deg": []}
+                                         "icp_yaw_step_deg": [], "icp_select_after": []}
 """The values tried when the command line names none (none for the head point count, which depends on the run's
 points, and for the ICP refinement, which needs instance-level data)."""
 RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5, "icp_iterations": 0,
-                                  "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0}
+                                  "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0,
+                                  "icp_select_after": 0}
 """What runs of versions before a choice existed used."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),

@@ -109,6 +109,15 @@ def test_refinement_keeps_the_start_with_the_smallest_residual():
         start = axis_angle_to_matrix(R0[i : i + 1, :, 1], angle) @ R0[i : i + 1]
         R_i, T_i, _ = icp(points[i : i + 1], mask[i : i + 1], models[i : i + 1], start, T_true[i : i + 1], 20)
         assert torch.allclose(R[i], R_i[0], atol=1e-9) and torch.allclose(T[i], T_i[0], atol=1e-9)
+    # Selecting after a few steps: the best start of each object at that point, then the rest of the steps.
+    early = IcpRefinement(iterations=20, yaw_steps=1, yaw_step_deg=60.0, select_after=5)
+    R_early, T_early = early(points, mask, models, R0, T_true)
+    firsts = [icp(points, mask, models, axis_angle_to_matrix(R0[:, :, 1], a) @ R0, T_true, 5) for a in refine.starts()]
+    chosen = torch.stack([f[2] for f in firsts]).argmin(dim=0)
+    R5 = torch.stack([firsts[int(chosen[i])][0][i] for i in range(4)])
+    T5 = torch.stack([firsts[int(chosen[i])][1][i] for i in range(4)])
+    R_rest, T_rest, _ = icp(points, mask, models, R5, T5, 15)
+    assert torch.allclose(R_early, R_rest, atol=1e-9) and torch.allclose(T_early, T_rest, atol=1e-9)
     # The 70 degree error is beyond one start's reach but within the turned starts'.
     single = IcpRefinement(iterations=20)(points, mask, models, R0, T_true)[0]
     assert math.degrees(geodesic_angle(R[2:3], R_true[2:3]).item()) < 2.0
@@ -128,6 +137,8 @@ def test_no_iterations_change_nothing_and_bad_settings_are_refused():
         IcpRefinement(iterations=5, yaw_steps=4, yaw_step_deg=50.0)
     with pytest.raises(ValueError, match="yaw_steps"):
         IcpRefinement(iterations=5, yaw_steps=-1)
+    with pytest.raises(ValueError, match="select_after"):
+        IcpRefinement(iterations=5, select_after=-2)
     starts = IcpRefinement(iterations=5, yaw_steps=2, yaw_step_deg=30.0).starts()
     assert [round(math.degrees(a), 9) for a in starts] == [0.0, 30.0, -30.0, 60.0, -60.0]
     assert len(IcpRefinement(iterations=5, yaw_steps=6, yaw_step_deg=30.0).starts()) == 12  # the full circle

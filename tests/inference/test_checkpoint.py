@@ -167,7 +167,8 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
     chosen = with_test_time_choices(contents, {"sphere_factor": 1.3, "seg_threshold": 0.7,
                                                "rotation_green_weight": 0.8})
     assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight", "num_head_points",
-                                      "icp_iterations", "icp_keep_fraction", "icp_yaw_steps", "icp_yaw_step_deg"}
+                                      "icp_iterations", "icp_keep_fraction", "icp_yaw_steps", "icp_yaw_step_deg",
+                                      "icp_select_after"}
     assert chosen.data["test_points"]["sphere_factor"] == 1.3
     assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
     module = build_module(chosen)
@@ -188,8 +189,10 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
     with pytest.raises(ValueError, match="rotation_green_weight: expected a number strictly between 0 and 1"):
         build_module(with_test_time_choices(contents, {"rotation_green_weight": 1.0}))
     icp = build_module(with_test_time_choices(contents, {"icp_iterations": 10.0, "icp_keep_fraction": 0.9,
-                                                         "icp_yaw_steps": 2.0, "icp_yaw_step_deg": 25.0}))
-    assert icp.refinement == IcpRefinement(iterations=10, keep_fraction=0.9, yaw_steps=2, yaw_step_deg=25.0)
+                                                         "icp_yaw_steps": 2.0, "icp_yaw_step_deg": 25.0,
+                                                         "icp_select_after": 4}))
+    assert icp.refinement == IcpRefinement(iterations=10, keep_fraction=0.9, yaw_steps=2, yaw_step_deg=25.0,
+                                           select_after=4)
     assert not build_module(contents).refinement.enabled  # the paper's poses unless asked
     with pytest.raises(ValueError, match="icp keep_fraction: expected a share in"):
         build_module(with_test_time_choices(contents, {"icp_keep_fraction": 1.5}))

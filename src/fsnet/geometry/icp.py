@@ -101,18 +101,23 @@ class IcpRefinement:
         yaw_steps: also start from the estimate turned about its y axis by ``k * yaw_step_deg``, k = +-1 ..
             +-yaw_steps (0: the estimate alone; 2 with 30 degrees: 0, +-30, +-60).
         yaw_step_deg: the angle between neighbouring starts.
+        select_after: with several starts, run each this many steps, then only each object's best start for the
+            rest of ``iterations`` (0: every start runs them all). Far cheaper: the basin is found early.
     """
 
     iterations: int = 0
     keep_fraction: float = 1.0
     yaw_steps: int = 0
     yaw_step_deg: float = 30.0
+    select_after: int = 0
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
             raise ValueError(f"icp iterations: expected a count >= 0, got {self.iterations}")
         if not 0.0 < self.keep_fraction <= 1.0:
             raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {self.keep_fraction}")
+        if self.select_after < 0:
+            raise ValueError(f"icp select_after: expected a count >= 0, got {self.select_after}")
         if self.yaw_steps < 0:
             raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
         if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
@@ -136,10 +141,14 @@ class IcpRefinement:
         """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s."""
         if not self.enabled or len(points) == 0:
             return R, T
+        starts = self.starts()
+        first = self.iterations
+        if len(starts) > 1 and 0 < self.select_after < self.iterations:
+            first = self.select_after
         best_R, best_T, best = R, T, None
-        for angle in self.starts():
+        for angle in starts:
             start = R if angle == 0.0 else axis_angle_to_matrix(R[:, :, 1], angle) @ R
-            R_i, T_i, residual = icp(points, mask, model_points, start, T, self.iterations, self.keep_fraction)
+            R_i, T_i, residual = icp(points, mask, model_points, start, T, first, self.keep_fraction)
             if best is None:
                 best_R, best_T, best = R_i, T_i, residual
                 continue
@@ -147,4 +156,7 @@ class IcpRefinement:
             best_R = torch.where(better[:, None, None], R_i, best_R)
             best_T = torch.where(better[:, None], T_i, best_T)
             best = torch.minimum(best, residual)
+        if first < self.iterations:
+            best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,
+                                    self.keep_fraction)
         return best_R, best_T

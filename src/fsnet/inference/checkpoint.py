@@ -68,6 +68,7 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "icp_keep_fraction": ("model", "icp_keep_fraction", float),
     "icp_yaw_steps": ("model", "icp_yaw_steps", int),
     "icp_yaw_step_deg": ("model", "icp_yaw_step_deg", float),
+    "icp_select_after": ("model", "icp_select_after", int),
 }
 """The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
 data: name -> (the part of the description, the dotted key in it, the value's type). In a training config each
