@@ -14,7 +14,7 @@ choice at a time around the run's values:
 - ``model.net.num_head_points``: how many of the segmented points the heads see (they pool by a max, so a count
   above the object's points shows them all);
 - ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``,
-  ``model.icp_select_after``: ICP
+  ``model.icp_select_after``, ``model.icp_symmetric``: ICP
   refinement of the poses against the objects' models (instance-level data only;
   :class:`fsnet.geometry.icp.IcpRefinement`).
 
@@ -64,12 +64,12 @@ DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "seg_threshold": [0.3, 0.4, 0.5, 0.6, 0.7],
                                          "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": [],
                                          "icp_iterations": [], "icp_keep_fraction": [], "icp_yaw_steps": [],
-                                         "icp_yaw_step_deg": [], "icp_select_after": []}
+                                         "icp_yaw_step_deg": [], "icp_select_after": [], "icp_symmetric": []}
 """The values tried when the command line names none (none for the head point count, which depends on the run's
 points, and for the ICP refinement, which needs instance-level data)."""
 RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5, "icp_iterations": 0,
                                   "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0,
-                                  "icp_select_after": 0}
+                                  "icp_select_after": 0, "icp_symmetric": True}
 """What runs of versions before a choice existed used."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
@@ -85,6 +85,14 @@ def settings_to_try(run_values: dict[str, float], values: dict[str, list[float]]
     for name, options in values.items():
         rows.extend({**run_values, name: v} for v in options if v != run_values[name])
     return rows
+
+
+def parse_flag(text: str) -> bool:
+    """A flag's value on the command line: true / false or 1 / 0."""
+    values = {"true": True, "1": True, "false": False, "0": False}
+    if text.lower() not in values:
+        raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+    return values[text.lower()]
 
 
 def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path, int, list[dict[str, float]]]:
@@ -125,7 +133,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", type=Path, help="a finished fsnet-train pose run folder")
     for name in CHOICES:
         kind = TEST_TIME_CHOICES[name][2]
-        parser.add_argument("--" + name.replace("_", "-"), type=kind, nargs="+", default=DEFAULT_VALUES[name])
+        parser.add_argument("--" + name.replace("_", "-"), type=parse_flag if kind is bool else kind, nargs="+",
+                            default=DEFAULT_VALUES[name])
     parser.add_argument("--around", nargs="+", default=[], metavar="NAME=VALUE",
                         help="vary each choice around these values instead of the run's (e.g. icp_iterations=30)")
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")

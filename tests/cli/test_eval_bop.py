@@ -186,3 +186,19 @@ def test_icp_refinement_needs_the_object_models(linemod_ckpt, pose_ckpt):
         PoseEstimator.from_checkpoints(linemod_ckpt, test_time={"icp_iterations": 5})
     with pytest.raises(FileNotFoundError, match="obj_000001.ply: no model of object 1"):
         PoseEstimator.from_checkpoints(pose_ckpt, test_time={"icp_iterations": 5}, object_models=linemod_ckpt.parent)
+
+
+def test_icp_can_leave_the_symmetric_objects_as_the_network_gives_them(gt_eval, icp_eval, linemod_ckpt, tiny_bop,
+                                                                       tmp_path):
+    result = evaluate(eval_config(f"pose_ckpt={linemod_ckpt}", f"data.root={tiny_bop[0]}", f"out={tmp_path}",
+                                  "draw_frames=0", "test_time.icp_iterations=20", "test_time.icp_symmetric=false"))
+    poses = {name: {(e.scene_id, e.im_id, e.obj_id): e for e in read_results(r.out / "results.csv")}
+             for name, r in (("mixed", result), ("network", gt_eval), ("refined", icp_eval))}
+    for key, e in poses["mixed"].items():
+        # Object 10 (2-fold symmetric, ADD-S) keeps the network's pose, object 1 gets the refined one.
+        expected = poses["network" if key[2] == 10 else "refined"][key]
+        np.testing.assert_allclose(e.R, expected.R, atol=1e-5)
+        np.testing.assert_allclose(e.t, expected.t, atol=1e-3)
+    assert {key[2] for key in poses["mixed"]} == {1, 10}
+    assert any(not np.allclose(poses["network"][k].t, poses["refined"][k].t, atol=1e-3) for k in poses["mixed"]
+               if k[2] == 10)  # the choice matters for object 10

@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
                         help="replace the pose checkpoint's test-time choices (sphere_factor, seg_threshold, "
                              "rotation_green_weight, num_head_points, icp_iterations, icp_keep_fraction, "
-                             "icp_yaw_steps, icp_yaw_step_deg, icp_select_after), e.g. rotation_green_weight=0.75")
+                             "icp_yaw_steps, icp_yaw_step_deg, icp_select_after, icp_symmetric), "
+                             "e.g. rotation_green_weight=0.75")
     return parser
 
 

@@ -69,6 +69,7 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "icp_yaw_steps": ("model", "icp_yaw_steps", int),
     "icp_yaw_step_deg": ("model", "icp_yaw_step_deg", float),
     "icp_select_after": ("model", "icp_select_after", int),
+    "icp_symmetric": ("model", "icp_symmetric", bool),
 }
 """The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
 data: name -> (the part of the description, the dotted key in it, the value's type). In a training config each
@@ -284,7 +285,7 @@ def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str,
     and the point settings' own checks).
 
     Raises:
-        ValueError: a name that is not a test-time choice, or a fraction for a count.
+        ValueError: a name that is not a test-time choice, a fraction for a count, or a number for a flag.
     """
     unknown = sorted(set(choices) - set(TEST_TIME_CHOICES))
     if unknown:
@@ -298,6 +299,10 @@ def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str,
             if isinstance(value, bool) or not float(value).is_integer():
                 raise ValueError(f"test-time choice {name}: expected a whole number, got {value!r}")
             value = int(value)
+        elif kind is bool:
+            if value not in (0, 1):  # True, False, 1.0 and 0.0 from a command line
+                raise ValueError(f"test-time choice {name}: expected true/false (1/0), got {value!r}")
+            value = bool(value)
         *path, leaf = key.split(".")
         node = parts[part]
         for step in path:

@@ -39,7 +39,9 @@ class FSNetModule(PoseModule):
             poses as they are; instance-level data only, whose DataModule has ``model_surfaces``); with
             ``icp_keep_fraction``, ``icp_yaw_steps``, ``icp_yaw_step_deg`` and ``icp_select_after``
             (:class:`fsnet.geometry.icp.IcpRefinement`) and
-            ``icp_model_points`` points per model surface. Test-time choices: no weight depends on them.
+            ``icp_model_points`` points per model surface; ``icp_symmetric`` False leaves the poses of the classes
+            evaluated with ADD-S (any symmetry) as the network gives them. Test-time choices: no weight depends
+            on them.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
             (the predicted segmentation in evaluation).
         shape_ckpt: a pose checkpoint whose shape part starts this network, or None.
@@ -57,7 +59,7 @@ class FSNetModule(PoseModule):
                  rotation_method: str = "svd", rotation_green_weight: float = 0.5, heads_on_gt_mask: bool = True,
                  shape_ckpt: str | None = None, residual_ckpt: str | None = None, icp_iterations: int = 0,
                  icp_keep_fraction: float = 1.0, icp_yaw_steps: int = 0, icp_yaw_step_deg: float = 30.0,
-                 icp_select_after: int = 0, icp_model_points: int = 2000) -> None:
+                 icp_select_after: int = 0, icp_symmetric: bool = True, icp_model_points: int = 2000) -> None:
         super().__init__(optimizer, scheduler)
         check_green_weight(rotation_green_weight)
         self.refinement = IcpRefinement(icp_iterations, icp_keep_fraction, icp_yaw_steps, icp_yaw_step_deg,
@@ -193,8 +195,14 @@ class FSNetModule(PoseModule):
             if self.model_surfaces is None:
                 raise ValueError(f"model.icp_iterations={self.refinement.iterations}: no model surfaces to refine "
                                  "against (set_model_surfaces; instance-level data only)")
-            surfaces = self.model_surfaces.to(device=batch["points"].device, dtype=batch["points"].dtype)
-            pose["R"], pose["T"] = self.refinement(batch["points"], outputs["head_mask"],
-                                                   surfaces[batch["category"]], pose["R"].to(surfaces.dtype),
-                                                   pose["T"].to(surfaces.dtype))
+            points = batch["points"]
+            surfaces = self.model_surfaces.to(device=points.device, dtype=points.dtype)
+            rows = torch.ones_like(batch["category"], dtype=torch.bool)
+            if not self.hparams.icp_symmetric:
+                symmetric = torch.tensor([c.symmetric for c in self.classes], device=points.device)
+                rows = ~symmetric[batch["category"]]
+            R, T = self.refinement(points[rows], outputs["head_mask"][rows], surfaces[batch["category"][rows]],
+                                   pose["R"][rows].to(points.dtype), pose["T"][rows].to(points.dtype))
+            pose["R"], pose["T"] = pose["R"].clone(), pose["T"].clone()
+            pose["R"][rows], pose["T"][rows] = R.to(pose["R"].dtype), T.to(pose["T"].dtype)
         return pose
