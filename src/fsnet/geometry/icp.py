@@ -5,7 +5,8 @@ estimate can be pulled onto the observed points: point-to-point ICP from the seg
 model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
 and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
-leaves the smallest mean distance. ``docs/design_decisions.md`` records the measurements that chose the defaults.
+leaves the smallest mean distance. ``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
+setting measured.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ class IcpRefinement:
             +-yaw_steps (0: the estimate alone; 2 with 30 degrees: 0, +-30, +-60).
         yaw_step_deg: the angle between neighbouring starts.
         select_after: with several starts, run each this many steps, then only each object's best start for the
-            rest of ``iterations`` (0: every start runs them all). Far cheaper: the basin is found early.
+            rest of ``iterations`` (0: every start runs them all). Cheaper, but an early residual picks the
+            wrong start more often.
     """
 
     iterations: int = 0

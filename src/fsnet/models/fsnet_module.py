@@ -38,10 +38,9 @@ class FSNetModule(PoseModule):
         icp_iterations: refine every evaluated pose by this many ICP steps against the object's model (0: FS-Net's
             poses as they are; instance-level data only, whose DataModule has ``model_surfaces``); with
             ``icp_keep_fraction``, ``icp_yaw_steps``, ``icp_yaw_step_deg`` and ``icp_select_after``
-            (:class:`fsnet.geometry.icp.IcpRefinement`) and
-            ``icp_model_points`` points per model surface; ``icp_symmetric`` False leaves the poses of the classes
-            evaluated with ADD-S (any symmetry) as the network gives them. Test-time choices: no weight depends
-            on them.
+            (:class:`fsnet.geometry.icp.IcpRefinement`) and ``icp_model_points`` points per model surface;
+            ``icp_symmetric`` False leaves the poses of the classes evaluated with ADD-S (any symmetry) as the
+            network gives them. Test-time choices: no weight depends on them.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
             (the predicted segmentation in evaluation).
         shape_ckpt: a pose checkpoint whose shape part starts this network, or None.
