@@ -6,7 +6,8 @@ error (cm), the mean relative size error, and the fractions of green / red error
 is the smallest over the class's symmetry rotations (a half turn about y for a BOP object with that discrete
 symmetry); for a class circular about y (NOCS bottle, bowl, can; a BOP object with a continuous symmetry) it is
 meaningless and shown as ``-``. The network comes from the self-describing checkpoint; the overrides say only
-which data (and point settings) to use.
+which data (and point settings) to use; ``--test-time NAME=VALUE`` replaces the network's test-time choices
+(:data:`fsnet.inference.checkpoint.TEST_TIME_CHOICES`, e.g. the ICP refinement on BOP data).
 
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
@@ -20,6 +21,7 @@ Usage::
         model=fsnet_cpu_large data=synthetic_large +schedule=large_cpu] [--max-batches N] [--stage val]
         [--iou-oracle]
     python experiments/pose_error_breakdown.py CKPT +experiment=linemod +schedule=linemod_cpu --stage val
+    python experiments/pose_error_breakdown.py CKPT +experiment=linemod ... --stage val --test-time icp_iterations=30
 """
 
 from __future__ import annotations
@@ -34,7 +36,13 @@ from fsnet.cli.train import datamodule_config
 from fsnet.constants import CATEGORIES, is_symmetric
 from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.boxes import make_rt
-from fsnet.inference.checkpoint import build_module, load_checkpoint
+from fsnet.inference.checkpoint import (
+    TEST_TIME_CHOICES,
+    build_module,
+    load_checkpoint,
+    parse_test_time_choices,
+    with_test_time_choices,
+)
 from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
 from fsnet.utils.config import compose_config
 
@@ -95,12 +103,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--stage", choices=("test", "val"), default="test",
                         help="val: the held-out training scenes (training instances: fitting vs generalising)")
     parser.add_argument("--iou-oracle", action="store_true", help="also the IoU table with true parts substituted")
+    parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="the network's test-time choices, e.g. icp_iterations=30 (the data's: as overrides)")
     args = parser.parse_args(argv)
+    choices = parse_test_time_choices(args.test_time, "--test-time")
+    on_data = sorted(n for n in choices if TEST_TIME_CHOICES.get(n, ("model",))[0] == "data")
+    if on_data:
+        raise SystemExit(f"--test-time {on_data}: the data comes from the overrides here "
+                         "(e.g. data.test_points.sphere_factor=...)")
     cfg = compose_config("train", [*args.overrides, "data.num_workers=0", "data.persistent_workers=false"])
-    model = build_module(load_checkpoint(args.checkpoint, "pose"))
+    model = build_module(with_test_time_choices(load_checkpoint(args.checkpoint, "pose"), choices))
     model.eval()
     datamodule = instantiate(datamodule_config(cfg), _convert_="all")
     datamodule.setup("test" if args.stage == "test" else "fit")
+    if getattr(model, "refinement", None) is not None and model.refinement.enabled:
+        model.set_model_surfaces(getattr(datamodule, "model_surfaces", None), "the data has no object models")
     classes = datamodule.classes
     if args.iou_oracle and classes.names != CATEGORIES:
         raise SystemExit("--iou-oracle: box IoU is a category-level (NOCS) measure; the data has "

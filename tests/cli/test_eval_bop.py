@@ -202,3 +202,19 @@ def test_icp_can_leave_the_symmetric_objects_as_the_network_gives_them(gt_eval, 
     assert {key[2] for key in poses["mixed"]} == {1, 10}
     assert any(not np.allclose(poses["network"][k].t, poses["refined"][k].t, atol=1e-3) for k in poses["mixed"]
                if k[2] == 10)  # the choice matters for object 10
+
+
+def test_pose_error_breakdown_takes_the_test_time_choices(linemod_ckpt, tiny_bop, capsys):
+    from experiment_scripts import load_experiment
+
+    breakdown = load_experiment("pose_error_breakdown")
+    overrides = [str(linemod_ckpt), f"data.root={tiny_bop[0]}", "+experiment=linemod", "data.objects=null",
+                 "data.val_split=test", "data.val_frames=2", "data.test_points.n_points=128"]
+    tables = []
+    for extra in ([], ["--test-time", "icp_iterations=20"]):
+        breakdown.main([*overrides, *extra])
+        tables.append(capsys.readouterr().out.strip().splitlines())
+    assert tables[0][0] == tables[1][0] and tables[0][1].startswith("obj_000001")
+    assert tables[0][-1] != tables[1][-1]  # the refined poses have other errors
+    with pytest.raises(SystemExit, match="data comes from the overrides"):
+        breakdown.main([*overrides, "--test-time", "sphere_factor=1.2"])
