@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fsnet.geometry.boxes import box_corners
+from fsnet.geometry.icp import rigid_fit
 from fsnet.models.components.batchnorm_folding import (
     is_folded,
     linear_bn,
@@ -63,14 +64,8 @@ def rotation_from_box_corners(corners: Tensor) -> Tensor:
     """
     if corners.dim() != 3 or corners.shape[1:] != (8, 3):
         raise ValueError(f"rotation_from_box_corners: expected (B, 8, 3), got {tuple(corners.shape)}")
-    unit = box_corners(torch.ones(3, dtype=corners.dtype, device=corners.device))
-    centred = corners - corners.mean(dim=1, keepdim=True)
-    m = centred.transpose(1, 2) @ unit  # sum_k p_k a_k^T, (B, 3, 3)
-    u, _, vh = torch.linalg.svd(m)
-    d = torch.det(u @ vh)
-    fix = torch.ones_like(corners[:, 0]).clone()
-    fix[:, 2] = d
-    return u @ (fix.unsqueeze(-1) * vh)
+    unit = box_corners(torch.ones(3, dtype=corners.dtype, device=corners.device)).expand_as(corners)
+    return rigid_fit(unit, corners, torch.ones_like(corners[..., 0]))[0]
 
 
 class VectorDecoder(nn.Module):
