@@ -41,13 +41,16 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as fsnet-train runs
 
 import argparse  # noqa: E402
+import inspect  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import lightning as L  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from fsnet.cli.train import datamodule_config  # noqa: E402
+from fsnet.data.components.points import PointConfig  # noqa: E402
 from fsnet.inference.checkpoint import (  # noqa: E402
     TEST_TIME_CHOICES,
     build_module,
@@ -55,6 +58,8 @@ from fsnet.inference.checkpoint import (  # noqa: E402
     parse_test_time_choices,
     with_test_time_choices,
 )
+from fsnet.models.components.fsnet_net import FSNet  # noqa: E402
+from fsnet.models.fsnet_module import FSNetModule  # noqa: E402
 from fsnet.reporting.run_metrics import tested_checkpoint  # noqa: E402
 from fsnet.utils.atomic import atomic_write_json  # noqa: E402
 
@@ -67,10 +72,8 @@ DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "icp_yaw_step_deg": [], "icp_select_after": [], "icp_symmetric": []}
 """The values tried when the command line names none (none for the head point count, which depends on the run's
 points, and for the ICP refinement, which needs instance-level data)."""
-RUN_DEFAULTS: dict[str, float] = {"seg_threshold": 0.5, "rotation_green_weight": 0.5, "icp_iterations": 0,
-                                  "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0,
-                                  "icp_select_after": 0, "icp_symmetric": True}
-"""What runs of versions before a choice existed used."""
+DEFAULT_OWNERS: dict[str, Any] = {"model": FSNetModule, "model.net": FSNet, "data.test_points": PointConfig}
+"""Whose constructor defaults a choice's config key (its part before the last dot) takes in a run's config."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
     ("ADD(-S)", "val/add_s/mean"), ("t err cm", "val/translation_error_cm/mean"))
@@ -85,6 +88,13 @@ def settings_to_try(run_values: dict[str, float], values: dict[str, list[float]]
     for name, options in values.items():
         rows.extend({**run_values, name: v} for v in options if v != run_values[name])
     return rows
+
+
+def run_default(key: str) -> Any:
+    """What runs of versions before a choice existed used: the default of the constructor argument the config
+    key ``key`` (``model.net.seg_threshold``, say) sets."""
+    owner, name = key.rsplit(".", 1)
+    return inspect.signature(DEFAULT_OWNERS[owner]).parameters[name].default
 
 
 def parse_flag(text: str) -> bool:
@@ -142,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
 
     cfg = OmegaConf.load(args.run / RUN_CONFIG)
     # Runs of versions before a choice existed used its default.
-    run_values = {name: TEST_TIME_CHOICES[name][2](OmegaConf.select(cfg, key, default=RUN_DEFAULTS.get(name)))
+    run_values = {name: TEST_TIME_CHOICES[name][2](OmegaConf.select(cfg, key, default=run_default(key)))
                   for name, key in CHOICES.items()}
     centre = {**run_values, **parse_test_time_choices(args.around, "--around")}
     settings = settings_to_try(centre, {name: getattr(args, name) for name in CHOICES})

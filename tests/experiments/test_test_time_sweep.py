@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 from hydra.core.global_hydra import GlobalHydra
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from experiment_scripts import load_experiment
 from tiny_runs import pose_config
@@ -32,6 +32,9 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
     GlobalHydra.instance().clear()
     run = tmp_path / "run"
     (run / ".hydra").mkdir()
+    with open_dict(cfg):  # a run of a version before the ICP choices: the sweep takes the constructor's defaults
+        for key in [k for k in cfg.model if str(k).startswith("icp_")]:
+            del cfg.model[key]
     OmegaConf.save(cfg, run / ".hydra" / "config.yaml")  # what the Hydra app writes
     out = tmp_path / "sweep.json"
     # The thresholds the network's mask is computed with (a briefly trained network's probabilities may sit on

@@ -59,9 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a BOP folder whose models/ holds the objects: what --test-time icp_iterations=N "
                              "refines the poses against (instance-level checkpoints)")
     parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="replace the pose checkpoint's test-time choices (sphere_factor, seg_threshold, "
-                             "rotation_green_weight, num_head_points, icp_iterations, icp_keep_fraction, "
-                             "icp_yaw_steps, icp_yaw_step_deg, icp_select_after, icp_symmetric), "
+                        help="replace the pose checkpoint's test-time choices (the names of "
+                             "fsnet.inference.checkpoint.TEST_TIME_CHOICES, as fsnet-eval test_time.*), "
                              "e.g. rotation_green_weight=0.75")
     return parser
 

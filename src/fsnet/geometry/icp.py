@@ -47,6 +47,12 @@ def rigid_fit(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor)
     return R, torch.where(empty[:, None], torch.zeros_like(t), t)
 
 
+def check_keep_fraction(keep_fraction: float) -> None:
+    """ValueError unless ``keep_fraction`` is a share in (0, 1]."""
+    if not 0.0 < keep_fraction <= 1.0:
+        raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {keep_fraction}")
+
+
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
         iterations: int, keep_fraction: float = 1.0,
         backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -70,8 +76,7 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         ``(R, T, residual)``: the refined pose and (B,) the mean distance of the kept pairs at the last step
         (metres; inf for a row without object points).
     """
-    if not 0.0 < keep_fraction <= 1.0:
-        raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {keep_fraction}")
+    check_keep_fraction(keep_fraction)
     inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
     count = mask.sum(dim=1)
     keep = (count.to(points.dtype) * keep_fraction).ceil().long().clamp(min=1)
@@ -116,8 +121,7 @@ class IcpRefinement:
     def __post_init__(self) -> None:
         if self.iterations < 0:
             raise ValueError(f"icp iterations: expected a count >= 0, got {self.iterations}")
-        if not 0.0 < self.keep_fraction <= 1.0:
-            raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {self.keep_fraction}")
+        check_keep_fraction(self.keep_fraction)
         if self.select_after < 0:
             raise ValueError(f"icp select_after: expected a count >= 0, got {self.select_after}")
         if self.yaw_steps < 0:
