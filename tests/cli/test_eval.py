@@ -193,3 +193,11 @@ def test_a_bad_checkpoint_ends_in_one_line_naming_the_file(tiny_root, tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith(f"fsnet-eval: error: {bad}: not a readable checkpoint")
     assert "Traceback" not in proc.stderr
+
+
+def test_eval_config_offers_every_test_time_choice():
+    from fsnet.inference.checkpoint import TEST_TIME_CHOICES
+
+    cfg = compose_config("eval", ["pose_ckpt=x"])
+    assert set(cfg.test_time) == set(TEST_TIME_CHOICES)
+    assert all(value is None for value in cfg.test_time.values())  # null: the checkpoint's own value
