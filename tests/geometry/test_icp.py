@@ -142,3 +142,29 @@ def test_no_iterations_change_nothing_and_bad_settings_are_refused():
     starts = IcpRefinement(iterations=5, yaw_steps=2, yaw_step_deg=30.0).starts()
     assert [round(math.degrees(a), 9) for a in starts] == [0.0, 30.0, -30.0, 60.0, -60.0]
     assert len(IcpRefinement(iterations=5, yaw_steps=6, yaw_step_deg=30.0).starts()) == 12  # the full circle
+
+
+def test_background_points_and_batch_neighbours_do_not_change_a_fit():
+    """ICP pairs only object points: interleaving background points, or refining beside an object with more
+    points (the batch is padded to the widest row), gives the same pose as the object points alone."""
+    g = torch.Generator().manual_seed(4)
+    model = _object(g)
+    R_true = random_rotation(2, generator=g, dtype=torch.float64)
+    T_true = torch.tensor([[0.0, 0.0, 0.6], [0.1, 0.0, 0.7]], dtype=torch.float64)
+    seen = [_observation(model, R_true[i], T_true[i], g) for i in range(2)]
+    R0 = axis_angle_to_matrix(R_true[:, :, 1], math.radians(20.0)) @ R_true
+    refine = IcpRefinement(iterations=15, keep_fraction=0.9, yaw_steps=1, yaw_step_deg=90.0)
+    alone = refine(seen[0][None, :600], torch.ones(1, 600, dtype=torch.bool), model[None], R0[:1], T_true[:1])
+    # Row 0: the same 600 object points with 400 background points in between; row 1: 900 object points.
+    background = T_true[0] + 0.3 * torch.rand(400, 3, generator=g, dtype=torch.float64)
+    mask0 = torch.zeros(1000, dtype=torch.bool)
+    mask0[torch.randperm(1000, generator=g)[:600]] = True  # object points scattered, in their order
+    row0 = torch.empty(1000, 3, dtype=torch.float64)
+    row0[mask0], row0[~mask0] = seen[0][:600], background
+    row1 = seen[1][:1000] if len(seen[1]) >= 1000 else torch.cat([seen[1], seen[1]])[:1000]
+    mask1 = torch.arange(1000) < 900
+    points, mask = torch.stack([row0, row1]), torch.stack([mask0, mask1])
+    R, T = refine(points, mask, model[None].expand(2, -1, -1), R0, T_true)
+    assert torch.allclose(R[:1], alone[0], atol=1e-9) and torch.allclose(T[:1], alone[1], atol=1e-9)
+    other = refine(row1[None, :900], torch.ones(1, 900, dtype=torch.bool), model[None], R0[1:], T_true[1:])
+    assert torch.allclose(R[1:], other[0], atol=1e-9) and torch.allclose(T[1:], other[1], atol=1e-9)

@@ -53,6 +53,22 @@ def check_keep_fraction(keep_fraction: float) -> None:
         raise ValueError(f"icp keep_fraction: expected a share in (0, 1], got {keep_fraction}")
 
 
+def object_points_first(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The object points of every row moved to the front (in their order) and the columns that hold none in any
+    row dropped: ICP pairs only object points, and the background is most of a sphere's points.
+
+    Args:
+        points: (B, N, 3).
+        mask: (B, N) bool, the object points.
+
+    Returns:
+        ``(points (B, W, 3), mask (B, W))`` with W the largest row count (at least 1).
+    """
+    width = max(int(mask.sum(dim=1).max()), 1) if len(mask) else 1
+    order = mask.to(torch.uint8).argsort(dim=1, descending=True, stable=True)[:, :width]
+    return points.gather(1, order[..., None].expand(-1, -1, 3)), mask.gather(1, order)
+
+
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
         iterations: int, keep_fraction: float = 1.0,
         backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -77,6 +93,7 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         (metres; inf for a row without object points).
     """
     check_keep_fraction(keep_fraction)
+    points, mask = object_points_first(points, mask)
     inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
     count = mask.sum(dim=1)
     keep = (count.to(points.dtype) * keep_fraction).ceil().long().clamp(min=1)
@@ -147,21 +164,19 @@ class IcpRefinement:
         """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s."""
         if not self.enabled or len(points) == 0:
             return R, T
+        points, mask = object_points_first(points, mask)
         starts = self.starts()
         first = self.iterations
         if len(starts) > 1 and 0 < self.select_after < self.iterations:
             first = self.select_after
-        best_R, best_T, best = R, T, None
-        for angle in starts:
-            start = R if angle == 0.0 else axis_angle_to_matrix(R[:, :, 1], angle) @ R
-            R_i, T_i, residual = icp(points, mask, model_points, start, T, first, self.keep_fraction)
-            if best is None:
-                best_R, best_T, best = R_i, T_i, residual
-                continue
-            better = residual < best
-            best_R = torch.where(better[:, None, None], R_i, best_R)
-            best_T = torch.where(better[:, None], T_i, best_T)
-            best = torch.minimum(best, residual)
+        # Every start of every object in one batch, start-major: row k * B + i is object i's start k.
+        k, b = len(starts), len(points)
+        angles = torch.tensor(starts, dtype=R.dtype, device=R.device).repeat_interleave(b)
+        turned = axis_angle_to_matrix(R[:, :, 1].repeat(k, 1), angles) @ R.repeat(k, 1, 1)
+        R_k, T_k, residual = icp(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), turned,
+                                 T.repeat(k, 1), first, self.keep_fraction)
+        best = residual.view(k, b).argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
+        best_R, best_T = R_k[best], T_k[best]
         if first < self.iterations:
             best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,
                                     self.keep_fraction)
