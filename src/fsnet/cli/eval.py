@@ -24,16 +24,13 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import importlib  # noqa: E402
 import sys  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from typing import Any  # noqa: E402
+from types import ModuleType  # noqa: E402
 
 import hydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 from fsnet.utils.config import CONFIG_DIR  # noqa: E402
 
-OBJECT_MODEL_DATA: tuple[str, ...] = ("fsnet.data.linemod_datamodule.LinemodDataModule",)
-"""The data kinds whose folder holds every object's model (BOP ``models/``): what the ICP refinement fits."""
 EVALUATIONS: dict[str, str] = {
     "fsnet.data.nocs_datamodule.NocsDataModule": "fsnet.inference.nocs_eval",
     "fsnet.data.linemod_datamodule.LinemodDataModule": "fsnet.inference.bop_eval",
@@ -41,8 +38,10 @@ EVALUATIONS: dict[str, str] = {
 """The data config's DataModule class (``data._target_``) -> the module whose ``evaluate_config`` evaluates it."""
 
 
-def evaluation_of(data: DictConfig) -> Callable[[DictConfig, Any], Any]:
-    """The ``evaluate_config(cfg, estimator)`` of the data config's kind (:data:`EVALUATIONS`).
+def evaluation_of(data: DictConfig) -> ModuleType:
+    """The evaluation module of the data config's kind (:data:`EVALUATIONS`): its ``evaluate_config(cfg,
+    estimator)`` evaluates, its ``HAS_OBJECT_MODELS`` says whether the data root holds every object's model
+    (what the ICP refinement fits).
 
     Raises:
         ValueError: a data config of another kind (whole frames for the detector, say).
@@ -51,7 +50,7 @@ def evaluation_of(data: DictConfig) -> Callable[[DictConfig, Any], Any]:
     if target not in EVALUATIONS:
         raise ValueError(f"data: fsnet-eval evaluates the per-object data configs ({', '.join(EVALUATIONS)}), "
                          f"got data._target_={target!r}")
-    return importlib.import_module(EVALUATIONS[target]).evaluate_config
+    return importlib.import_module(EVALUATIONS[target])
 
 
 def evaluate(cfg: DictConfig):
@@ -68,7 +67,7 @@ def evaluate(cfg: DictConfig):
         raise ValueError("boxes=detector needs the detector checkpoint: detector_ckpt=PATH")
     if boxes == "detections" and not cfg.data.get("detections"):
         raise ValueError("boxes=detections needs a detections file: data.detections=PATH")
-    evaluate_config = evaluation_of(cfg.data)
+    evaluation = evaluation_of(cfg.data)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     if cfg.get("retain_freed_memory", False):
@@ -76,11 +75,11 @@ def evaluate(cfg: DictConfig):
 
         retain_freed_memory()
     test_time = OmegaConf.to_container(cfg.test_time, resolve=True) if cfg.get("test_time") else None
-    models = cfg.data.root if cfg.data.get("_target_") in OBJECT_MODEL_DATA else None
+    models = cfg.data.root if evaluation.HAS_OBJECT_MODELS else None
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
                                                device=cfg.device, fuse=cfg.fuse, test_time=test_time,
                                                object_models=models)
-    result = evaluate_config(cfg, estimator)
+    result = evaluation.evaluate_config(cfg, estimator)
     fps = result.timing["frames_per_second"]
     print("\n" + result.text)
     print(f"\n{result.timing['frames']} frames, {fps:.1f} frames/s end to end ({result.timing['device']}, "

@@ -35,6 +35,8 @@ from fsnet.metrics.add_accuracy import format_add_table
 from fsnet.utils.atomic import atomic_write_json
 from fsnet.utils.config import to_plain
 
+HAS_OBJECT_MODELS = True
+"""A BOP folder holds every object's model (``models/``): ``fsnet-eval`` hands it to the ICP refinement."""
 TEST_STAGE = "test"
 """The stage the tables name, as ``fsnet-train`` prints them (the split folder is ``data.test_split``)."""
 

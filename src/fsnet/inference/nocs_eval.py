@@ -35,6 +35,9 @@ from fsnet.metrics.nocs_map import format_tables, headline
 from fsnet.utils.atomic import atomic_write_json
 from fsnet.visualization.curves import plot_ap_curves
 
+HAS_OBJECT_MODELS = False
+"""Category-level data: no model of the test instances (``fsnet-eval`` hands none to the ICP refinement)."""
+
 
 def evaluate_split(estimator: PoseEstimator, dataset: NocsObjectDataset, boxes: str, out: str | Path,
                    draw_frames: int = 8, iou_modes: Sequence[str] = DEFAULT_IOU_MODES,
