@@ -55,6 +55,7 @@ from fsnet.inference.checkpoint import (  # noqa: E402
     TEST_TIME_CHOICES,
     build_module,
     load_checkpoint,
+    parse_flag,
     parse_test_time_choices,
     with_test_time_choices,
 )
@@ -95,14 +96,6 @@ def run_default(key: str) -> Any:
     key ``key`` (``model.net.seg_threshold``, say) sets."""
     owner, name = key.rsplit(".", 1)
     return inspect.signature(DEFAULT_OWNERS[owner]).parameters[name].default
-
-
-def parse_flag(text: str) -> bool:
-    """A flag's value on the command line: true / false or 1 / 0."""
-    values = {"true": True, "1": True, "false": False, "0": False}
-    if text.lower() not in values:
-        raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-    return values[text.lower()]
 
 
 def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path, int, list[dict[str, float]]]:

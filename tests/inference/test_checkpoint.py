@@ -200,3 +200,14 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
         with_test_time_choices(contents, {"icp_symmetric": 0.5})
     with pytest.raises(ValueError, match="icp keep_fraction: expected a share in"):
         build_module(with_test_time_choices(contents, {"icp_keep_fraction": 1.5}))
+
+
+def test_command_line_choices_take_numbers_and_flag_words():
+    from fsnet.inference.checkpoint import parse_test_time_choices
+
+    parsed = parse_test_time_choices(["icp_symmetric=False", "icp_iterations=30", "seg_threshold=0.6"], "--around")
+    assert parsed == {"icp_symmetric": 0.0, "icp_iterations": 30.0, "seg_threshold": 0.6}
+    assert parse_test_time_choices(["icp_symmetric=TRUE"]) == {"icp_symmetric": 1.0}
+    for bad in ("icp_symmetric=maybe", "icp_iterations", "seg_threshold="):
+        with pytest.raises(ValueError, match=r"--around: expected NAME=NUMBER \(or NAME=true/false\)"):
+            parse_test_time_choices([bad], "--around")

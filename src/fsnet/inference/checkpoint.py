@@ -260,12 +260,23 @@ def check_training_checkpoint(path: str | Path, kind: str | None) -> None:
         _check_kind(path, description["kind"], kind, "ckpt_path")
 
 
+FLAG_WORDS: dict[str, bool] = {"true": True, "false": False, "1": True, "0": False}
+"""How a command line writes a flag (any case)."""
+
+
+def parse_flag(text: str) -> bool:
+    """A flag's value on a command line (:data:`FLAG_WORDS`); ValueError for anything else."""
+    if text.lower() not in FLAG_WORDS:
+        raise ValueError(f"expected true or false, got {text!r}")
+    return FLAG_WORDS[text.lower()]
+
+
 def parse_test_time_choices(items: Sequence[str], option: str = "test-time choices") -> dict[str, float]:
-    """``NAME=NUMBER`` items (a command line's) as a mapping for :func:`with_test_time_choices`, which checks the
-    names and the whole numbers.
+    """``NAME=VALUE`` items (a command line's; a number, or true / false for a flag) as a mapping for
+    :func:`with_test_time_choices`, which checks the names and the whole numbers.
 
     Raises:
-        ValueError: an item that is not ``NAME=NUMBER`` (the message starts with ``option``).
+        ValueError: an item that is not ``NAME=VALUE`` (the message starts with ``option``).
     """
     choices = {}
     for item in items:
@@ -273,9 +284,9 @@ def parse_test_time_choices(items: Sequence[str], option: str = "test-time choic
         try:
             if not sep:
                 raise ValueError
-            choices[name] = float(value)
+            choices[name] = float(parse_flag(value)) if value.lower() in FLAG_WORDS else float(value)
         except ValueError:
-            raise ValueError(f"{option}: expected NAME=NUMBER, got {item!r}") from None
+            raise ValueError(f"{option}: expected NAME=NUMBER (or NAME=true/false), got {item!r}") from None
     return choices
 
 
