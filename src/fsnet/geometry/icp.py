@@ -55,7 +55,7 @@ def check_keep_fraction(keep_fraction: float) -> None:
 
 def object_points_first(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The object points of every row moved to the front (in their order) and the columns that hold none in any
-    row dropped: ICP pairs only object points, and the background is most of a sphere's points.
+    row dropped: ICP pairs only object points, so the sphere's background points need not cost anything.
 
     Args:
         points: (B, N, 3).
