@@ -9,6 +9,10 @@ meaningless and shown as ``-``. The network comes from the self-describing check
 which data (and point settings) to use; ``--test-time NAME=VALUE`` replaces the network's test-time choices
 (:data:`fsnet.inference.checkpoint.TEST_TIME_CHOICES`, e.g. the ICP refinement on BOP data).
 
+The segmentation columns give, per class, the median precision and recall of the predicted object mask against the
+ground truth (``seg P``, ``seg R``); on BOP data also the share of objects whose ADD(-S) fails (error of at least
+0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``, ``P<.9|fail``).
+
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
 heads run on the ground-truth object mask instead of the predicted segmentation; plus the fraction within
@@ -47,6 +51,18 @@ from fsnet.metrics.nocs_reference import iou_pair, pose_error_pair
 from fsnet.utils.config import compose_config
 
 ORACLES = ("pred", "R=gt", "T=gt", "S=gt", "gt mask")
+POOR_PRECISION = 0.9
+"""A predicted object mask whose precision is under this counts as a poor segmentation."""
+
+
+def mask_precision_recall(predicted: torch.Tensor, truth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B,) precision and recall of predicted (B, N) bool object masks against the true ones (NaN where the
+    predicted, resp. the true, mask is empty)."""
+    hits = (predicted & truth).sum(dim=1).double()
+    nan = torch.tensor(float("nan"), dtype=torch.float64)
+    predicted_count, true_count = predicted.sum(dim=1), truth.sum(dim=1)
+    return (torch.where(predicted_count > 0, hits / predicted_count.clamp(min=1), nan),
+            torch.where(true_count > 0, hits / true_count.clamp(min=1), nan))
 
 
 def axis_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -95,6 +111,21 @@ def iou_oracle_rows(pose: dict, pose_gt_mask: dict, batch: dict) -> list[list[fl
     return rows
 
 
+def _class_cells(r: np.ndarray) -> list[str]:
+    """One class's printed cells from its rows (category, green, red, T cm, size, seg P, seg R, failed)."""
+    med = np.median(r[:, 1:5], axis=0)
+    defined = not np.isnan(r[:, 2]).all()
+    failed = r[:, 7]
+    cells = [f"{med[0]:7.1f}", f"{med[1]:7.1f}" if defined else f"{'-':>7s}", f"{med[2]:6.2f}", f"{med[3]:6.3f}",
+             f"{np.mean(r[:, 1] < 10):5.2f}", f"{np.mean(r[:, 2] < 10):5.2f}" if defined else f"{'-':>5s}",
+             f"{np.nanmedian(r[:, 5]):5.2f}", f"{np.nanmedian(r[:, 6]):5.2f}"]
+    if np.isnan(failed).all():
+        return cells + [f"{'-':>5s}", f"{'-':>9s}"]
+    fails = r[failed == 1]
+    poor = f"{np.mean(fails[:, 5] < POOR_PRECISION):9.2f}" if len(fails) else f"{'-':>9s}"
+    return cells + [f"{np.mean(failed == 1):5.2f}", poor]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint")
@@ -122,6 +153,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.iou_oracle and classes.names != CATEGORIES:
         raise SystemExit("--iou-oracle: box IoU is a category-level (NOCS) measure; the data has "
                          f"{classes.num_classes} other classes")
+    add_metric = None
+    if getattr(datamodule, "evaluation", None) == "add":
+        from fsnet.metrics.add_accuracy import AddAccuracy
+
+        models = datamodule.evaluation_models()
+        add_metric = AddAccuracy(models["model_points"], models["diameters"], models["symmetric"], models["names"])
     rows, oracle = [], []
     with torch.no_grad():
         loader = datamodule.test_dataloader() if args.stage == "test" else datamodule.val_dataloader()
@@ -130,12 +167,19 @@ def main(argv: list[str] | None = None) -> None:
                 break
             if len(batch["category"]) == 0:
                 continue
-            pose = model.poses(model(batch), batch)
+            outputs = model(batch)
+            pose = model.poses(outputs, batch)
             green = axis_angle_deg(pose["R"][:, :, 1], batch["R"][:, :, 1])
             red = red_axis_error_deg(pose["R"], batch["R"], batch["category"], classes)
             t_cm = (pose["T"] - batch["T"]).norm(dim=-1) * 100
             size = ((pose["size"] - batch["size"]).abs() / batch["size"]).mean(dim=-1)
-            rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size], dim=1))
+            precision, recall = mask_precision_recall(outputs["head_mask"], batch["labels"] == 1)
+            failed = torch.full_like(green, float("nan"))
+            if add_metric is not None:
+                error = add_metric.errors(batch["category"], pose["R"], pose["T"], batch["R"], batch["T"])
+                failed = (error >= 0.1 * add_metric.diameters[batch["category"]]).to(green.dtype)
+            rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size, precision.to(green.dtype),
+                                     recall.to(green.dtype), failed], dim=1))
             if args.iou_oracle:
                 on_gt_mask = model.net(batch["points"], batch["category"], object_mask=batch["labels"] == 1)
                 pose_gt_mask = model.poses(on_gt_mask, batch)
@@ -143,17 +187,19 @@ def main(argv: list[str] | None = None) -> None:
                            for j, r in enumerate(iou_oracle_rows(pose, pose_gt_mask, batch))]
     table = torch.cat(rows).numpy()
     width = max(8, *(len(n) for n in classes.names))
-    print(f"{'class':{width}s} {'n':>4s} {'green':>7s} {'red':>7s} {'T cm':>6s} {'size':>6s} {'g<10':>5s} {'r<10':>5s}")
+    print(f"{'class':{width}s} {'n':>4s} {'green':>7s} {'red':>7s} {'T cm':>6s} {'size':>6s} {'g<10':>5s} {'r<10':>5s} "
+          f"{'seg P':>5s} {'seg R':>5s} {'fail':>5s} {'P<.9|fail':>9s}")
     for c, name in enumerate(classes.names):
         r = table[table[:, 0] == c]
         if len(r):
-            med = np.median(r[:, 1:5], axis=0)
-            defined = not np.isnan(r[:, 2]).all()
-            red_median = f"{med[1]:7.1f}" if defined else f"{'-':>7s}"
-            red_within = f"{np.mean(r[:, 2] < 10):5.2f}" if defined else f"{'-':>5s}"
-            print(f"{name:{width}s} {len(r):4d} {med[0]:7.1f} {red_median} {med[2]:6.2f} {med[3]:6.3f} "
-                  f"{np.mean(r[:, 1] < 10):5.2f} {red_within}")
+            print(f"{name:{width}s} {len(r):4d} " + " ".join(_class_cells(r)))
     asymmetric = ~np.isnan(table[:, 2])
+    if add_metric is not None:
+        failed = table[:, 7] == 1
+        poor = table[:, 5] < POOR_PRECISION
+        print(f"ADD(-S) failures: {int(failed.sum())} of {len(table)} objects; mask precision under "
+              f"{POOR_PRECISION}: {int((poor & failed).sum())} of the failures, {int((poor & ~failed).sum())} of the "
+              f"{int((~failed).sum())} others")
     print(f"all objects: median green {np.median(table[:, 1]):.1f} deg, red (where defined) "
           f"{np.median(table[asymmetric, 2]) if asymmetric.any() else float('nan'):.1f} deg, translation "
           f"{np.median(table[:, 3]):.2f} cm, relative size error {np.median(table[:, 4]):.3f}")

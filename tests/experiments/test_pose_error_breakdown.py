@@ -46,3 +46,12 @@ def test_red_axis_error_takes_the_closest_symmetric_truth():
     assert abs(error[0] - 180) < 1e-3  # no symmetry: a half turn is the largest error
     assert abs(error[1]) < 1e-3 and abs(error[2] - 10) < 1e-3  # measured against the nearer of R and R g
     assert torch.isnan(error[3])  # circular: the x axis is arbitrary
+
+
+def test_mask_precision_and_recall_against_the_true_mask():
+    predicted = torch.tensor([[1, 1, 1, 1, 0, 0], [0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 1]], dtype=torch.bool)
+    truth = torch.tensor([[1, 1, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0]], dtype=torch.bool)
+    precision, recall = _breakdown().mask_precision_recall(predicted, truth)
+    assert precision[0] == 0.5 and recall[0] == 1.0  # two of the four predicted points are the object's
+    assert torch.isnan(precision[1]) and recall[1] == 0.0  # nothing predicted: no precision, nothing found
+    assert precision[2] == 0.0 and torch.isnan(recall[2])
