@@ -10,8 +10,8 @@ which data (and point settings) to use; ``--test-time NAME=VALUE`` replaces the 
 (:data:`fsnet.inference.checkpoint.TEST_TIME_CHOICES`, e.g. the ICP refinement on BOP data).
 
 The segmentation columns give, per class, the median precision and recall of the predicted object mask against the
-ground truth (``seg P``, ``seg R``); on BOP data also the share of objects whose ADD(-S) fails (error of at least
-0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``, ``P<.9|fail``).
+ground truth (``seg P``, ``seg R``); on BOP data also the share of objects whose ADD(-S) fails (an error not below
+the metric's threshold, 0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``, ``P<.9|fail``).
 
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
@@ -177,7 +177,9 @@ def main(argv: list[str] | None = None) -> None:
             failed = torch.full_like(green, float("nan"))
             if add_metric is not None:
                 error = add_metric.errors(batch["category"], pose["R"], pose["T"], batch["R"], batch["T"])
-                failed = (error >= 0.1 * add_metric.diameters[batch["category"]]).to(green.dtype)
+                # The metric's rule: correct strictly below its (first) fraction of the diameter.
+                threshold = add_metric.thresholds[0] * add_metric.diameters[batch["category"]]
+                failed = (error >= threshold).to(green.dtype)
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size, precision.to(green.dtype),
                                      recall.to(green.dtype), failed], dim=1))
             if args.iou_oracle:
