@@ -11,7 +11,8 @@ which data (and point settings) to use; ``--test-time NAME=VALUE`` replaces the 
 
 The segmentation columns give, per class, the median precision and recall of the predicted object mask against the
 ground truth (``seg P``, ``seg R``); on BOP data also the share of objects whose ADD(-S) fails (an error not below
-the metric's threshold, 0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``, ``P<.9|fail``).
+the metric's threshold, 0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``,
+``P<.9|fail``).
 
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the

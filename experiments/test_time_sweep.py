@@ -1,5 +1,5 @@
-"""Test-time choices of a trained run, scored on its validation frames: the sphere radius, the segmentation
-threshold, the weight of the green vector in the rotation fit and the number of head points.
+"""Test-time choices of a trained run, scored on its validation frames: the sphere radius and centre, the
+segmentation threshold, the weight of the green vector in the rotation fit, the number of head points and ICP.
 
 None changes a weight, so one trained checkpoint answers all: the run's tested checkpoint is scored on the
 run's own validation frames (whole training scenes held out; never the test split) once per setting, varying one
@@ -16,7 +16,9 @@ choice at a time around the run's values:
 - ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``,
   ``model.icp_select_after``, ``model.icp_symmetric``: ICP
   refinement of the poses against the objects' models (instance-level data only;
-  :class:`fsnet.geometry.icp.IcpRefinement`).
+  :class:`fsnet.geometry.icp.IcpRefinement`);
+- ``data.test_points.centre``: where the sphere is centred, the sources tried in order (``--centre box_centre
+  box_median,box_centre``: one row per list; :data:`fsnet.data.components.points.CENTRE_SOURCES`).
 
 ``--around NAME=VALUE ...`` varies the choices around other values than the run's (the run's own setting is still
 the first row and the ratios' base): ``--around icp_iterations=30 --icp-keep-fraction 0.9 1.0``.
@@ -50,12 +52,13 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from fsnet.cli.train import datamodule_config  # noqa: E402
-from fsnet.data.components.points import PointConfig  # noqa: E402
+from fsnet.data.components.points import PointConfig, default_test_points  # noqa: E402
 from fsnet.inference.checkpoint import (  # noqa: E402
     TEST_TIME_CHOICES,
     build_module,
     load_checkpoint,
     parse_flag,
+    parse_names,
     parse_test_time_choices,
     with_test_time_choices,
 )
@@ -70,11 +73,15 @@ DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "seg_threshold": [0.3, 0.4, 0.5, 0.6, 0.7],
                                          "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": [],
                                          "icp_iterations": [], "icp_keep_fraction": [], "icp_yaw_steps": [],
-                                         "icp_yaw_step_deg": [], "icp_select_after": [], "icp_symmetric": []}
+                                         "icp_yaw_step_deg": [], "icp_select_after": [], "icp_symmetric": [],
+                                         "centre": []}
 """The values tried when the command line names none (none for the head point count, which depends on the run's
-points, and for the ICP refinement, which needs instance-level data)."""
+points, for the ICP refinement, which needs instance-level data, and for the cut's centre)."""
 DEFAULT_OWNERS: dict[str, Any] = {"model": FSNetModule, "model.net": FSNet, "data.test_points": PointConfig}
-"""Whose constructor defaults a choice's config key (its part before the last dot) takes in a run's config."""
+"""Whose constructor defaults a choice's config key (its part before the last dot) takes in a run's config; the
+test points' own test-time defaults first (:func:`fsnet.data.components.points.default_test_points`)."""
+ARGUMENT_TYPES: dict[type, Any] = {bool: parse_flag, tuple: parse_names}
+"""How the command line writes a choice of this type (others: the type itself)."""
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("score", "val/score"), ("IoU50", "val/exact/IoU50/mean"), ("10deg10cm", "val/exact/10deg10cm/mean"),
     ("ADD(-S)", "val/add_s/mean"), ("t err cm", "val/translation_error_cm/mean"))
@@ -95,7 +102,24 @@ def run_default(key: str) -> Any:
     """What runs of versions before a choice existed used: the default of the constructor argument the config
     key ``key`` (``model.net.seg_threshold``, say) sets."""
     owner, name = key.rsplit(".", 1)
+    if owner == "data.test_points" and name in default_test_points():
+        return default_test_points()[name]
     return inspect.signature(DEFAULT_OWNERS[owner]).parameters[name].default
+
+
+def with_data_choices(data: dict[str, Any], setting: dict[str, Any]) -> dict[str, Any]:
+    """The DataModule config ``data`` with the setting's data choices (the test points') in a copy."""
+    data = {**data, "test_points": dict(data["test_points"])}
+    for name, (part, key, kind) in TEST_TIME_CHOICES.items():
+        if part == "data" and name in setting:
+            group, leaf = key.split(".")
+            data[group][leaf] = list(setting[name]) if kind is tuple else setting[name]
+    return data
+
+
+def cell(value: Any) -> str:
+    """A choice's value in the table: a number as short as it goes, a list of names comma separated."""
+    return ",".join(value) if isinstance(value, (tuple, list)) else f"{value:g}"
 
 
 def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path, int, list[dict[str, float]]]:
@@ -106,8 +130,7 @@ def validation_scores(run: Path, settings: list[dict[str, float]]) -> tuple[Path
     contents = load_checkpoint(checkpoint, "pose")
     results, frames = [], 0
     for setting in settings:
-        data = datamodule_config(cfg)
-        data["test_points"] = {**data["test_points"], "sphere_factor": setting["sphere_factor"]}
+        data = with_data_choices(datamodule_config(cfg), setting)
         data.update(num_workers=0, persistent_workers=False)
         datamodule = instantiate(data, _convert_="all")
         module = build_module(with_test_time_choices(contents, setting))  # as fsnet-eval test_time.* builds it
@@ -124,7 +147,7 @@ def table(settings: list[dict[str, float]], results: list[dict[str, float]]) -> 
     columns = [(h, k) for h, k in COLUMNS if any(k in r for r in results)]
     lines = [" | ".join([*CHOICES, *(h for h, _ in columns)])]
     for setting, result in zip(settings, results, strict=True):
-        cells = [f"{setting[name]:g}" for name in CHOICES]
+        cells = [cell(setting[name]) for name in CHOICES]
         cells += [f"{result[k]:.2f}" if k.endswith("_cm/mean") else f"{100 * result[k]:.1f}"
                   for _, k in columns if k in result]
         lines.append(" | ".join(cells))
@@ -136,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", type=Path, help="a finished fsnet-train pose run folder")
     for name in CHOICES:
         kind = TEST_TIME_CHOICES[name][2]
-        parser.add_argument("--" + name.replace("_", "-"), type=parse_flag if kind is bool else kind, nargs="+",
+        parser.add_argument("--" + name.replace("_", "-"), type=ARGUMENT_TYPES.get(kind, kind), nargs="+",
                             default=DEFAULT_VALUES[name])
     parser.add_argument("--around", nargs="+", default=[], metavar="NAME=VALUE",
                         help="vary each choice around these values instead of the run's (e.g. icp_iterations=30)")
@@ -164,7 +187,7 @@ def main(argv: list[str] | None = None) -> None:
         rows = [(r["val/score"], s[name]) for s, r in zip(settings, results, strict=True)
                 if all(s[o] == centre[o] for o in CHOICES if o != name)]
         score, value = max(rows)
-        best.append(f"{name} {value:g}: {100 * score:.1f} ({score / max(base, 1e-9):.3f}x the run's)")
+        best.append(f"{name} {cell(value)}: {100 * score:.1f} ({score / max(base, 1e-9):.3f}x the run's)")
     print(f"best on validation: {'; '.join(best)}")
 
 

@@ -55,7 +55,7 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
     settings = [r["setting"] for r in doc["rows"]]
     base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5, "num_head_points": heads,
             "icp_iterations": 0, "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0,
-            "icp_select_after": 0, "icp_symmetric": True}
+            "icp_select_after": 0, "icp_symmetric": True, "centre": ["detection", "box_centre", "box_median"]}
     assert settings == [base, {**base, "sphere_factor": 0.3}, {**base, "seg_threshold": 0.95},
                         {**base, "rotation_green_weight": 0.9}, {**base, "num_head_points": 2 * heads}]
     assert doc["validation_frames"] >= 2 and doc["checkpoint"].endswith("last.ckpt")
@@ -72,4 +72,16 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
                    "0.5", "--rotation-green-weight", "0.5", "--num-head-points", str(heads), "--out", str(out)])
     settings = [r["setting"] for r in json.loads(out.read_text())["rows"]]
     assert settings == [base, {**base, "rotation_green_weight": 0.9}]
+    assert "best on validation: sphere_factor 1: " in capsys.readouterr().out
+    # The cut's centre reaches the validation DataModule: one row per list of sources.
+    import fsnet.data.components.points as points
+
+    sources, real_centre = [], points._centre
+    monkeypatch.setattr(points, "_centre",
+                        lambda source, *a, **k: sources.append(source) or real_centre(source, *a, **k))
+    _sweep().main([str(run), "--around", "centre=box_median", "--sphere-factor", "1.0", "--seg-threshold", "0.5",
+                   "--rotation-green-weight", "0.5", "--num-head-points", str(heads), "--out", str(out)])
+    settings = [r["setting"] for r in json.loads(out.read_text())["rows"]]
+    assert settings == [base, {**base, "centre": ["box_median"]}]
+    assert sources.count("box_median") >= sources.count("box_centre") > 0  # the second row: box_median only
     assert "best on validation: sphere_factor 1: " in capsys.readouterr().out

@@ -168,7 +168,7 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
                                                "rotation_green_weight": 0.8})
     assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight", "num_head_points",
                                       "icp_iterations", "icp_keep_fraction", "icp_yaw_steps", "icp_yaw_step_deg",
-                                      "icp_select_after", "icp_symmetric"}
+                                      "icp_select_after", "icp_symmetric", "centre"}
     assert chosen.data["test_points"]["sphere_factor"] == 1.3
     assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
     module = build_module(chosen)
@@ -200,6 +200,16 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
         with_test_time_choices(contents, {"icp_symmetric": 0.5})
     with pytest.raises(ValueError, match="icp keep_fraction: expected a share in"):
         build_module(with_test_time_choices(contents, {"icp_keep_fraction": 1.5}))
+    # The cut's centre: a list of sources, from a command line's "a,b" or a config's list.
+    centred = with_test_time_choices(contents, {"centre": "box_median,box_centre"})
+    assert centred.data["test_points"]["centre"] == ["box_median", "box_centre"]
+    assert contents.data["test_points"]["centre"] != ["box_median", "box_centre"]
+    estimator = PoseEstimator.from_checkpoints(pose_ckpt, test_time={"centre": ["box_median"]})
+    assert estimator.points.centre == ("box_median",)
+    with pytest.raises(ValueError, match="test-time choice centre: expected a list of names"):
+        with_test_time_choices(contents, {"centre": 1.0})
+    with pytest.raises(ValueError, match="centre: expected a non-empty list of"):
+        PoseEstimator.from_checkpoints(pose_ckpt, test_time={"centre": ["box_middle"]})
 
 
 def test_command_line_choices_take_numbers_and_flag_words():
@@ -208,6 +218,7 @@ def test_command_line_choices_take_numbers_and_flag_words():
     parsed = parse_test_time_choices(["icp_symmetric=False", "icp_iterations=30", "seg_threshold=0.6"], "--around")
     assert parsed == {"icp_symmetric": 0.0, "icp_iterations": 30.0, "seg_threshold": 0.6}
     assert parse_test_time_choices(["icp_symmetric=TRUE"]) == {"icp_symmetric": 1.0}
-    for bad in ("icp_symmetric=maybe", "icp_iterations", "seg_threshold="):
-        with pytest.raises(ValueError, match=r"--around: expected NAME=NUMBER \(or NAME=true/false\)"):
+    assert parse_test_time_choices(["centre=box_median, box_centre"]) == {"centre": ("box_median", "box_centre")}
+    for bad in ("icp_symmetric=maybe", "icp_iterations", "seg_threshold=", "centre=", "centre=,"):
+        with pytest.raises(ValueError, match=r"--around: expected NAME=NUMBER \(or NAME=true/false"):
             parse_test_time_choices([bad], "--around")

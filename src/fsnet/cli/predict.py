@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def parse_test_time(items: Sequence[str]) -> dict[str, float]:
+def parse_test_time(items: Sequence[str]) -> dict[str, Any]:
     """``NAME=VALUE`` items of ``--test-time`` as a mapping (names checked by the checkpoint's reader)."""
     from fsnet.inference.checkpoint import parse_test_time_choices
 

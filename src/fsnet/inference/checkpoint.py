@@ -70,13 +70,15 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "icp_yaw_step_deg": ("model", "icp_yaw_step_deg", float),
     "icp_select_after": ("model", "icp_select_after", int),
     "icp_symmetric": ("model", "icp_symmetric", bool),
+    "centre": ("data", "test_points.centre", tuple),
 }
 """The settings of a pose checkpoint that change no weight, which an evaluation may choose anew on validation
 data: name -> (the part of the description, the dotted key in it, the value's type). In a training config each
 lives at ``<part>.<key>`` (``data.test_points.sphere_factor``, ``model.net.seg_threshold``, ...). The heads pool
 their points by a max, so ``num_head_points`` only says how many of the segmented points they see; the ``icp_*``
 choices refine the poses against the objects' models (:class:`fsnet.geometry.icp.IcpRefinement`, instance-level
-data only)."""
+data only). ``centre`` is a list of names (where the sphere cut is centred, the sources tried in order:
+:data:`fsnet.data.components.points.CENTRE_SOURCES`), written ``a,b`` on a command line (:func:`parse_names`)."""
 
 
 class CheckpointError(ValueError):
@@ -271,22 +273,35 @@ def parse_flag(text: str) -> bool:
     return FLAG_WORDS[text.lower()]
 
 
-def parse_test_time_choices(items: Sequence[str], option: str = "test-time choices") -> dict[str, float]:
-    """``NAME=VALUE`` items (a command line's; a number, or true / false for a flag) as a mapping for
-    :func:`with_test_time_choices`, which checks the names and the whole numbers.
+def parse_names(text: str) -> tuple[str, ...]:
+    """A list of names on a command line, comma separated (``box_median,box_centre``); ValueError if empty."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ValueError(f"expected names separated by commas, got {text!r}")
+    return names
+
+
+def parse_test_time_choices(items: Sequence[str], option: str = "test-time choices") -> dict[str, Any]:
+    """``NAME=VALUE`` items (a command line's; a number, true / false for a flag, ``a,b`` for a list of names)
+    as a mapping for :func:`with_test_time_choices`, which checks the names and the whole numbers.
 
     Raises:
         ValueError: an item that is not ``NAME=VALUE`` (the message starts with ``option``).
     """
-    choices = {}
+    choices: dict[str, Any] = {}
     for item in items:
         name, sep, value = item.partition("=")
+        kind = TEST_TIME_CHOICES.get(name, ("", "", float))[2]
         try:
             if not sep:
                 raise ValueError
-            choices[name] = float(parse_flag(value)) if value.lower() in FLAG_WORDS else float(value)
+            if kind is tuple:
+                choices[name] = parse_names(value)
+            else:
+                choices[name] = float(parse_flag(value)) if value.lower() in FLAG_WORDS else float(value)
         except ValueError:
-            raise ValueError(f"{option}: expected NAME=NUMBER (or NAME=true/false), got {item!r}") from None
+            raise ValueError(f"{option}: expected NAME=NUMBER (or NAME=true/false, NAME=a,b for a list), "
+                             f"got {item!r}") from None
     return choices
 
 
@@ -314,6 +329,10 @@ def with_test_time_choices(checkpoint: CheckpointContents, choices: Mapping[str,
             if value not in (0, 1):  # True, False, 1.0 and 0.0 from a command line
                 raise ValueError(f"test-time choice {name}: expected true/false (1/0), got {value!r}")
             value = bool(value)
+        elif kind is tuple:
+            if not isinstance(value, (str, Sequence)):
+                raise ValueError(f"test-time choice {name}: expected a list of names, got {value!r}")
+            value = list(parse_names(value) if isinstance(value, str) else (str(v) for v in value))
         *path, leaf = key.split(".")
         node = parts[part]
         for step in path:
