@@ -9,6 +9,8 @@
 - :func:`support_max`: the neighbour max of the 3DGC layers, native kernel or chunked torch ops.
 - :func:`gather_sum_`: gathered rows added in place, with ReLU (native kernel only).
 - :func:`chamfer_distance`: the weighted squared Chamfer distance (FS-Net's reconstruction loss and metric).
+- :func:`randperm_prefix`: the first entries of ``torch.randperm`` (the point sampler's draw), native kernel
+  or torch.
 - :mod:`~fsnet.ops.backend`: :data:`KERNEL_BACKENDS` and the rule of when the native kernel runs;
   :mod:`~fsnet.ops.native`: building and loading it.
 
@@ -24,6 +26,7 @@ from fsnet.ops.gather_sum import gather_sum_
 from fsnet.ops.knn import knn, squared_distances
 from fsnet.ops.native import native_kernel, native_kernel_error
 from fsnet.ops.nearest import nearest_index
+from fsnet.ops.randperm_prefix import randperm_prefix
 from fsnet.ops.sampling import POOL_SAMPLING_MODES, farthest_point_sample, pool_sample_indices, spatial_order
 from fsnet.ops.support_max import DEFAULT_CHUNK_ELEMS, ChunkedSupportMax, NativeSupportMax, support_max
 from fsnet.ops.validation import check_points

@@ -1,8 +1,9 @@
 """Building and loading the compiled CPU kernels of the point-cloud ops (``csrc/``), on first use.
 
 The extension holds the neighbour max of :func:`fsnet.ops.support_max`, :func:`fsnet.ops.knn`,
-:func:`fsnet.ops.nearest_index` and :func:`fsnet.ops.gather_sum_`; each op calls it through
-:func:`native_kernel` when :func:`fsnet.ops.backend.use_native` says so.
+:func:`fsnet.ops.nearest_index`, :func:`fsnet.ops.gather_sum_` and :func:`fsnet.ops.randperm_prefix`; each op
+calls it through :func:`native_kernel` when :func:`fsnet.ops.backend.use_native` says so (the last whenever it
+builds).
 
 The extension is built by :func:`torch.utils.cpp_extension.load` (a C++ compiler and ``ninja`` are needed)
 into torch's extension cache (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``) once per
@@ -23,7 +24,7 @@ from types import ModuleType
 import torch
 
 SOURCE_DIR = Path(__file__).with_name("csrc")
-SOURCES = ("support_max.cpp", "knn.cpp", "gather_sum.cpp", "bindings.cpp")
+SOURCES = ("support_max.cpp", "knn.cpp", "gather_sum.cpp", "randperm_prefix.cpp", "bindings.cpp")
 HEADERS = ("gcn3d_kernels.h", "simd.h")
 
 _ARCH_FLAGS = {

@@ -40,6 +40,7 @@ from fsnet.data.components.object_classes import ObjectClasses
 from fsnet.geometry.camera import depth_to_points
 from fsnet.geometry.rotation import rotation_to_vectors
 from fsnet.geometry.symmetry import canonical_rotation_for_category, canonicalize_circular
+from fsnet.ops.randperm_prefix import randperm_prefix
 from fsnet.utils.config import CONFIG_DIR
 
 CUT_MODES: tuple[str, ...] = ("sphere", "slab")
@@ -374,7 +375,7 @@ def sample_fixed(m: int, n: int, generator: torch.Generator | None = None) -> tu
     if m <= 0:
         raise ValueError(f"sample_fixed: need at least one item to sample from, got m = {m}")
     if m >= n:
-        return torch.randperm(m, generator=generator)[:n], False
+        return randperm_prefix(m, n, generator), False
     extra = torch.randint(m, (n - m,), generator=generator)
     idx = torch.cat([torch.arange(m), extra])
     return idx[torch.randperm(n, generator=generator)], True
