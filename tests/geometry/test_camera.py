@@ -157,3 +157,20 @@ def test_camera_errors():
         project_points(torch.ones(3, dtype=F64), K)
     with pytest.raises(ValueError, match="does not broadcast"):
         project_points(torch.ones(2, 4, 3, dtype=F64), K.expand(3, 3, 3))
+
+
+def test_intrinsics_check_is_torch_allclose_for_one_and_for_a_batch():
+    from fsnet.geometry.checks import check_intrinsics
+
+    good = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], dtype=torch.float64)
+    for last, ok in (([0, 0, 1 + 1e-7], True), ([1e-9, 0, 1], True), ([0, 0, 1.01], False), ([320, 240, 1], False),
+                     ([0, 0, float("nan")], False)):
+        K = good.clone()
+        K[2] = torch.tensor(last, dtype=torch.float64)
+        assert torch.allclose(K[2], good[2]) == ok
+        for candidate in (K, K.expand(2, 3, 3), K.numpy()):
+            if ok:
+                check_intrinsics(candidate)
+            else:
+                with pytest.raises(ValueError, match=r"K: last row must be \[0, 0, 1\]"):
+                    check_intrinsics(candidate)

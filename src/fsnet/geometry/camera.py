@@ -147,15 +147,24 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
             raise ValueError(
                 f"mask: expected shape {tuple(depth_np.shape)} like depth, got {tuple(mask_np.shape)}")
         valid &= mask_np
-    rows, cols = np.nonzero(valid)  # row-major order
-    z = depth_np[valid].astype(np.float64) * depth_scale  # the same row-major order
+    # Row-major flat indices, the rows from the per-row counts: a 2D nonzero (or a divmod) costs several times more.
+    flat = np.flatnonzero(valid)
+    rows = np.repeat(np.arange(valid.shape[0]), np.count_nonzero(valid, axis=1))
+    cols = flat - rows * valid.shape[1]
+    z = depth_np.ravel()[flat].astype(np.float64) * depth_scale
     # X = z K^-1 (u, v, 1) with (u, v) = (col, row), in float64 for accuracy, then cast.
     K_inv = np.linalg.inv(K.detach().cpu().numpy().astype(np.float64))
     u, v = cols.astype(np.float64), rows.astype(np.float64)
     points = np.empty((rows.shape[0], 3), dtype=np.float64)
     for axis in range(3):
-        points[:, axis] = (u * K_inv[axis, 0] + v * K_inv[axis, 1] + K_inv[axis, 2]) * z
-    pixels = np.stack([rows, cols], axis=1).astype(np.int64, copy=False)
+        a, b, c = K_inv[axis]
+        # Terms of an exact zero (no skew; the last row [0, 0, 1]) are left out: adding a signed zero to a
+        # nonzero sum changes no bit, so the points stay those of the full product.
+        term = u * a if a != 0.0 else None
+        if b != 0.0:
+            term = v * b if term is None else term + v * b
+        points[:, axis] = z if term is None and c == 1.0 else (c if term is None else term + c) * z
+    pixels = np.stack([rows, cols], axis=1)
     # numpy's cast is several times faster than torch's float64 -> float32 copy on CPU.
     np_dtype = _NUMPY_FLOATS.get(dtype)
     points_t = torch.from_numpy(points.astype(np_dtype, copy=False)) if np_dtype else torch.from_numpy(points)

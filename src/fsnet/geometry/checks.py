@@ -93,8 +93,12 @@ def check_intrinsics(K: object, name: str = "K") -> torch.Tensor:
     if K.ndim < 2 or tuple(K.shape[-2:]) != (3, 3):
         raise ValueError(f"{name}: expected shape (3, 3) or (..., 3, 3), got {tuple(K.shape)}")
     last = K[..., 2, :]
-    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
-    if not torch.allclose(last, expected.expand_as(last)):
+    if K.ndim == 2:  # torch.allclose's rule on three Python floats: a per-object call, where small ops add up
+        values = last.tolist()
+        close = all(abs(a - b) <= 1e-8 + 1e-5 * abs(b) for a, b in zip(values, (0.0, 0.0, 1.0), strict=True))
+    else:
+        close = torch.allclose(last, torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device).expand_as(last))
+    if not close:
         raise ValueError(f"{name}: last row must be [0, 0, 1] (is K transposed?), got {last.tolist()}")
     return K
 
