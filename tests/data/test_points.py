@@ -122,6 +122,40 @@ def test_sphere_and_slab_cuts_against_brute_force():
     assert sphere.sum() < slab.sum()  # the slab is unbounded in x and y
 
 
+def test_cuts_give_the_bits_of_the_torch_formulas_on_the_boundary():
+    # The cuts run in numpy for speed; which points they keep must stay torch's, also for points whose squared
+    # distance lands on the squared radius and for float64 points or centres.
+    g = torch.Generator().manual_seed(2)
+    for trial in range(60):
+        dtype = torch.float64 if trial % 4 == 0 else torch.float32
+        pts = (torch.randn(3000, 3, generator=g) * 0.1 + torch.tensor([0.0, 0.0, 0.8])).to(dtype)
+        c = pts[trial].to(torch.float64 if trial % 3 == 0 else dtype)
+        squared = ((pts - c) ** 2).sum(-1)
+        r = math.sqrt(float(squared[trial + 1])) * (1 + (trial % 5 - 2) * 1e-8)  # on the boundary, or next to it
+        assert torch.equal(sphere_cut(pts, c, r), squared < r * r)
+        r_z = abs(float(pts[trial + 1, 2] - c[2])) * (1 + (trial % 5 - 2) * 1e-8)
+        assert torch.equal(slab_cut(pts, c, r_z), (pts[:, 2] - c[2]).abs() < r_z)
+
+
+def test_pixel_point_depth_is_numpys_median_for_odd_and_even_counts():
+    K64 = K.to(torch.float64)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        depth = rng.integers(0, 2000, (9, 9)).astype(np.uint16)
+        depth[rng.uniform(size=depth.shape) < rng.uniform()] = 0
+        window = int(rng.integers(0, 3))
+        p = pixel_point(depth, K64, (4, 4), window=window)
+        patch = depth[4 - window: 5 + window, 4 - window: 5 + window].astype(np.float64)
+        valid = patch[patch > 0]
+        if valid.size == 0:
+            assert p is None
+            continue
+        z = float(np.median(valid)) * 0.001
+        expected = torch.tensor([(4 - float(K64[0, 2])) / float(K64[0, 0]) * z,
+                                 (4 - float(K64[1, 2])) / float(K64[1, 1]) * z, z], dtype=torch.float32)
+        assert torch.equal(p, expected)
+
+
 def test_cut_widens_until_enough_points_remain():
     pts = torch.tensor([[0.0, 0.0, z] for z in (1.0, 1.05, 1.3, 1.6, 2.5)])
     c = torch.tensor([0.0, 0.0, 1.0])

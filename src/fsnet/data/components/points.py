@@ -313,24 +313,37 @@ def pixel_point(depth: np.ndarray, K: torch.Tensor, pixel: Sequence[int], window
         return None
     patch = np.asarray(depth[max(r - window, 0): r + window + 1, max(c - window, 0): c + window + 1],
                        dtype=np.float64)
-    valid = patch[np.isfinite(patch) & (patch > 0)]
+    valid = np.sort(patch[np.isfinite(patch) & (patch > 0)], axis=None)
     if valid.size == 0:
         return None
-    z = float(np.median(valid)) * depth_scale
-    K64 = K.to(torch.float64)
-    x = (c - float(K64[0, 2])) / float(K64[0, 0]) * z
-    y = (r - float(K64[1, 2])) / float(K64[1, 1]) * z
+    # The median as np.median takes it (the middle value, or the mean of the two), without its overhead.
+    half = valid.size // 2
+    z = float(valid[half] if valid.size % 2 else (valid[half - 1] + valid[half]) / 2) * depth_scale
+    (fx, _, cx), (_, fy, cy), _ = torch.as_tensor(K).tolist()
+    x = (c - cx) / fx * z
+    y = (r - cy) / fy * z
     return torch.tensor([x, y, z], dtype=torch.float32)
 
 
 def sphere_cut(points: torch.Tensor, centre: torch.Tensor, radius: float) -> torch.Tensor:
-    """(M,) bool: points strictly inside the sphere ``|p - centre| < radius`` (metres)."""
-    return ((points - centre) ** 2).sum(-1) < radius * radius
+    """(M,) bool: points strictly inside the sphere ``|p - centre| < radius`` (metres), in the points' precision.
+
+    In numpy, column by column: the same bits as torch's ``((points - centre) ** 2).sum(-1) < radius ** 2``
+    at a fraction of its cost on a few thousand points (torch reduces a last dimension of 3 slowly).
+    """
+    d = _numpy(points) - _numpy(centre)
+    return torch.from_numpy(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < d.dtype.type(radius * radius))
 
 
 def slab_cut(points: torch.Tensor, centre: torch.Tensor, radius: float) -> torch.Tensor:
     """(M,) bool: points strictly inside the depth slab ``|z - centre_z| < radius`` (metres)."""
-    return (points[:, 2] - centre[2]).abs() < radius
+    z = _numpy(points)[:, 2]
+    z = z - z.dtype.type(float(centre[2]))  # torch computes in the points' dtype with a scalar centre
+    return torch.from_numpy(np.abs(z) < z.dtype.type(radius))
+
+
+def _numpy(x: torch.Tensor) -> np.ndarray:
+    return x.detach().cpu().numpy()
 
 
 def cut_points(points: torch.Tensor, centre: torch.Tensor, cut: str, radius: float, min_points: int = 0,
@@ -534,7 +547,7 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
         return None, "no_centre"
     keep, radius = cut_points(points, centre, cfg.cut, cfg.radius(category, classes), cfg.min_cut_points,
                               cfg.widen_factor, cfg.max_widen)
-    kept = keep.nonzero().squeeze(1)
+    kept = torch.from_numpy(np.flatnonzero(keep.numpy()))
     if kept.numel() == 0:
         return None, "empty_cut"
     idx, resampled = sample_fixed(kept.numel(), cfg.n_points, generator)
