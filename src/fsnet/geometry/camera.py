@@ -164,7 +164,7 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
         if b != 0.0:
             term = v * b if term is None else term + v * b
         points[:, axis] = z if term is None and c == 1.0 else (c if term is None else term + c) * z
-    pixels = np.stack([rows, cols], axis=1)
+    pixels = np.stack([rows, cols], axis=1).astype(np.int64, copy=False)
     # numpy's cast is several times faster than torch's float64 -> float32 copy on CPU.
     np_dtype = _NUMPY_FLOATS.get(dtype)
     points_t = torch.from_numpy(points.astype(np_dtype, copy=False)) if np_dtype else torch.from_numpy(points)
