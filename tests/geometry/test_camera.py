@@ -174,3 +174,10 @@ def test_intrinsics_check_is_torch_allclose_for_one_and_for_a_batch():
             else:
                 with pytest.raises(ValueError, match=r"K: last row must be \[0, 0, 1\]"):
                     check_intrinsics(candidate)
+
+
+def test_depth_to_points_without_pixels_gives_the_same_points():
+    depth = np.array([[1000, 0, 1200], [0, 1500, 900]], dtype=np.uint16)
+    points, pixels = depth_to_points(depth, _small_K())
+    alone, none = depth_to_points(depth, _small_K(), with_pixels=False)
+    assert none is None and torch.equal(alone, points) and pixels.shape == (4, 2)

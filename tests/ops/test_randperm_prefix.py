@@ -24,6 +24,12 @@ def test_prefix_and_generator_state_equal_randperm(m):
             assert torch.equal(torch.rand(3, generator=ours), torch.rand(3, generator=torchs))
 
 
+def test_without_advancing_the_prefix_is_the_same():
+    for m, n in ((1, 1), (5, 5), (600, 512), (40000, 512)):
+        got = randperm_prefix(m, n, torch.Generator().manual_seed(3), advance=False)
+        assert torch.equal(got, torch.randperm(m, generator=torch.Generator().manual_seed(3))[:n])
+
+
 def test_the_default_generator_is_used_and_advanced_alike():
     torch.manual_seed(7)
     got, after = randperm_prefix(2000, 64), torch.rand(2)

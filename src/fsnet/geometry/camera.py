@@ -84,8 +84,8 @@ def nocs_real_intrinsics(dtype: torch.dtype | None = None,
 
 
 def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = None,
-                    depth_scale: float = DEPTH_UNIT_M,
-                    dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                    depth_scale: float = DEPTH_UNIT_M, dtype: torch.dtype | None = None,
+                    with_pixels: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Back-project a depth map to 3D points in the camera frame.
 
     A pixel (row, col) with depth z (metres) gives X = z K^-1 [col, row, 1]^T. Depth 0 (and negative or
@@ -98,10 +98,11 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
         depth_scale: metres per depth unit (0.001 for millimetre PNGs; 1.0 for a map in metres).
         dtype: floating dtype of ``points`` (default: K's dtype when K is a float tensor, else torch's
             default dtype).
+        with_pixels: also return the pixels (False: None in their place, for callers that do not need them).
 
     Returns:
         points: (N, 3) metres, camera frame (x right, y down, z forward), in row-major pixel order.
-        pixels: (N, 2) int64 (row, col) of each point.
+        pixels: (N, 2) int64 (row, col) of each point, or None.
 
     Example:
         >>> K = intrinsics_matrix(100.0, 100.0, 1.0, 0.5, dtype=torch.float64)
@@ -149,25 +150,31 @@ def depth_to_points(depth: ArrayLike, K: ArrayLike, mask: ArrayLike | None = Non
         valid &= mask_np
     # Row-major flat indices, the rows from the per-row counts: a 2D nonzero (or a divmod) costs several times more.
     flat = np.flatnonzero(valid)
-    rows = np.repeat(np.arange(valid.shape[0]), np.count_nonzero(valid, axis=1))
+    per_row = np.count_nonzero(valid, axis=1)
+    rows = np.repeat(np.arange(valid.shape[0]), per_row)
     cols = flat - rows * valid.shape[1]
     z = depth_np.ravel()[flat].astype(np.float64) * depth_scale
     # X = z K^-1 (u, v, 1) with (u, v) = (col, row), in float64 for accuracy, then cast.
     K_inv = np.linalg.inv(K.detach().cpu().numpy().astype(np.float64))
-    u, v = cols.astype(np.float64), rows.astype(np.float64)
     points = np.empty((rows.shape[0], 3), dtype=np.float64)
-    for axis in range(3):
-        a, b, c = K_inv[axis]
-        # Terms of an exact zero (no skew; the last row [0, 0, 1]) are left out: adding a signed zero to a
-        # nonzero sum changes no bit, so the points stay those of the full product.
-        term = u * a if a != 0.0 else None
-        if b != 0.0:
-            term = v * b if term is None else term + v * b
-        points[:, axis] = z if term is None and c == 1.0 else (c if term is None else term + c) * z
-    pixels = np.stack([rows, cols], axis=1).astype(np.int64, copy=False)
+    if K_inv[0, 1] == 0.0 and K_inv[1, 0] == 0.0 and K_inv[2].tolist() == [0.0, 0.0, 1.0]:
+        # No skew: x depends on the column only and y on the row only, so their factors are computed once per
+        # column and row. The terms left out are exact zeros, which change no bit of the full product's sums.
+        x_of_col = np.arange(valid.shape[1], dtype=np.float64) * K_inv[0, 0] + K_inv[0, 2]
+        y_of_row = np.arange(valid.shape[0], dtype=np.float64) * K_inv[1, 1] + K_inv[1, 2]
+        np.multiply(x_of_col[cols], z, out=points[:, 0])
+        np.multiply(np.repeat(y_of_row, per_row), z, out=points[:, 1])
+        points[:, 2] = z
+    else:
+        u, v = cols.astype(np.float64), rows.astype(np.float64)
+        for axis in range(3):
+            points[:, axis] = (u * K_inv[axis, 0] + v * K_inv[axis, 1] + K_inv[axis, 2]) * z
     # numpy's cast is several times faster than torch's float64 -> float32 copy on CPU.
     np_dtype = _NUMPY_FLOATS.get(dtype)
     points_t = torch.from_numpy(points.astype(np_dtype, copy=False)) if np_dtype else torch.from_numpy(points)
+    if not with_pixels:
+        return points_t.to(device=device, dtype=dtype), None
+    pixels = np.stack([rows, cols], axis=1).astype(np.int64, copy=False)
     return points_t.to(device=device, dtype=dtype), torch.from_numpy(pixels).to(device)
 
 

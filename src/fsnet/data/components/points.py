@@ -266,8 +266,8 @@ def box_iou_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------- points
 
 
-def crop_points(depth: np.ndarray, K: torch.Tensor, box: torch.Tensor,
-                depth_scale: float = DEPTH_UNIT_M) -> tuple[torch.Tensor, torch.Tensor]:
+def crop_points(depth: np.ndarray, K: torch.Tensor, box: torch.Tensor, depth_scale: float = DEPTH_UNIT_M,
+                with_pixels: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Back-project the valid depth pixels inside a box.
 
     Only the crop is converted (the principal point moves by the box corner), which keeps a 640x480 frame
@@ -278,18 +278,20 @@ def crop_points(depth: np.ndarray, K: torch.Tensor, box: torch.Tensor,
         K: (3, 3) intrinsics (pixels) of the full image.
         box: (4,) int64 [y1, x1, y2, x2] inside the image (see :func:`clip_box`).
         depth_scale: metres per depth unit.
+        with_pixels: also return the pixels (False: None, when no mask is to be read at them).
 
     Returns:
         points: (M, 3) float32 metres, camera frame, row-major pixel order.
-        pixels: (M, 2) int64 (row, col) in the full image.
+        pixels: (M, 2) int64 (row, col) in the full image, or None.
     """
     y1, x1, y2, x2 = (int(v) for v in box)
     K_crop = torch.as_tensor(K).detach().cpu().numpy().astype(np.float64)  # a copy; numpy's small ops are cheaper
     K_crop[0, 2] -= x1
     K_crop[1, 2] -= y1
     points, pixels = depth_to_points(depth[y1:y2, x1:x2], torch.from_numpy(K_crop), depth_scale=depth_scale,
-                                     dtype=torch.float32)
-    pixels += torch.tensor([y1, x1], dtype=torch.int64)
+                                     dtype=torch.float32, with_pixels=with_pixels)
+    if pixels is not None:
+        pixels += torch.tensor([y1, x1], dtype=torch.int64)
     return points, pixels
 
 
@@ -332,7 +334,10 @@ def sphere_cut(points: torch.Tensor, centre: torch.Tensor, radius: float) -> tor
     at a fraction of its cost on a few thousand points (torch reduces a last dimension of 3 slowly).
     """
     d = _numpy(points) - _numpy(centre)
-    return torch.from_numpy(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < d.dtype.type(radius * radius))
+    d *= d
+    squared = d[:, 0] + d[:, 1]
+    squared += d[:, 2]
+    return torch.from_numpy(squared < d.dtype.type(radius * radius))
 
 
 def slab_cut(points: torch.Tensor, centre: torch.Tensor, radius: float) -> torch.Tensor:
@@ -381,6 +386,12 @@ def sample_fixed(m: int, n: int, generator: torch.Generator | None = None) -> tu
     With ``m >= n`` a sample without replacement; with ``0 < m < n`` every item once plus ``n - m``
     repeats drawn with replacement (so no point is lost), shuffled.
 
+    Args:
+        m: how many items.
+        n: the sample's size.
+        generator: the sample's own random source, left wherever the draw leaves it; None: torch's default
+            generator, advanced as ``torch.randperm`` advances it.
+
     Returns:
         idx: (n,) int64 indices into 0..m-1.
         resampled: True when items repeat (``m < n``).
@@ -388,7 +399,9 @@ def sample_fixed(m: int, n: int, generator: torch.Generator | None = None) -> tu
     if m <= 0:
         raise ValueError(f"sample_fixed: need at least one item to sample from, got m = {m}")
     if m >= n:
-        return randperm_prefix(m, n, generator), False
+        # A given generator is the sample's own, discarded afterwards: the shuffle's draws past the prefix are
+        # skipped; torch's default generator (training) is advanced as torch.randperm advances it.
+        return randperm_prefix(m, n, generator, advance=generator is None), False
     extra = torch.randint(m, (n - m,), generator=generator)
     idx = torch.cat([torch.arange(m), extra])
     return idx[torch.randperm(n, generator=generator)], True
@@ -529,8 +542,9 @@ def make_object_sample(depth: np.ndarray, mask: np.ndarray | None, K: torch.Tens
     box_t = clip_box(box, image_hw)
     if jitter and cfg.jitter_scale is not None:
         box_t = jitter_box(box_t, image_hw, cfg.jitter_scale, cfg.jitter_shift, generator)
-    points, pixels = crop_points(depth, K, box_t, depth_scale)
-    if mask is not None and target is not None:
+    labelled = mask is not None and target is not None
+    points, pixels = crop_points(depth, K, box_t, depth_scale, with_pixels=labelled)
+    if labelled:
         labels = torch.from_numpy(
             np.ascontiguousarray(mask[pixels[:, 0].numpy(), pixels[:, 1].numpy()] == target.instance_id)
         ).to(torch.int64)

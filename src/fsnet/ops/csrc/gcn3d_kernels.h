@@ -20,4 +20,4 @@ torch::Tensor nearest_forward(torch::Tensor query, torch::Tensor reference);
 
 void gather_sum_(torch::Tensor out, torch::Tensor table, torch::Tensor index, bool relu);
 
-torch::Tensor randperm_prefix(int64_t m, int64_t n, c10::optional<at::Generator> generator);
+torch::Tensor randperm_prefix(int64_t m, int64_t n, c10::optional<at::Generator> generator, bool advance);
