@@ -36,7 +36,7 @@ test_time:                  # the pose checkpoint's choices that change no weigh
   icp_yaw_step_deg: null    # the angle between those starts
   icp_select_after: null    # several starts: each runs this many steps, then only the best goes on (0: all run all)
   icp_symmetric: null       # also refine the objects evaluated with ADD-S (any symmetry)
-  centre: null              # where the sphere cut is centred: sources tried in order, e.g. [box_median] (data/points/test_time.yaml)
+  centre: null              # the sphere cut's centre: sources tried in order, e.g. [box_median]
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
 threads: null               # torch CPU threads (null: torch's default)
