@@ -178,9 +178,7 @@ def main(argv: list[str] | None = None) -> None:
             failed = torch.full_like(green, float("nan"))
             if add_metric is not None:
                 error = add_metric.errors(batch["category"], pose["R"], pose["T"], batch["R"], batch["T"])
-                # The metric's rule: correct strictly below its (first) fraction of the diameter.
-                threshold = add_metric.thresholds[0] * add_metric.diameters[batch["category"]]
-                failed = (error >= threshold).to(green.dtype)
+                failed = (~add_metric.correct(batch["category"], error)[:, 0]).to(green.dtype)  # its first threshold
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size, precision.to(green.dtype),
                                      recall.to(green.dtype), failed], dim=1))
             if args.iou_oracle:

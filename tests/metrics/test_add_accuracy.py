@@ -124,7 +124,10 @@ def test_the_threshold_is_strict_on_errors_just_around_it(symmetric):
         metric.reset()
         metric.update(torch.tensor([0]), R[None], t_pred[None], R[None], t[None])
         assert metric.compute()["accuracy"].item() == float(ref < limit)
+        error = metric.errors(torch.tensor([0]), R[None], t_pred[None], R[None], t[None])
+        assert metric.correct(torch.tensor([0]), error).tolist() == [[ref < limit]]  # the rule the accuracy counts
     assert [ref < limit for _, ref in cases][0] and not [ref < limit for _, ref in cases][2]
+    assert metric.correct(torch.tensor([0]), torch.tensor([math.nan], dtype=torch.float64)).tolist() == [[False]]
 
 
 def test_ads_s_forgives_the_symmetry_and_add_does_not():

@@ -162,12 +162,17 @@ class AddAccuracy(Metric):
         err = self.errors(class_index, R_pred, t_pred, R_gt, t_gt)
         self._add_errors(class_index, torch.where(found, err, torch.full_like(err, math.inf)))
 
+    def correct(self, class_index: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
+        """(B, T) bool: whether each error (metres, NaN: no estimate) is strictly below each threshold's fraction
+        of its class's diameter, the rule the accuracy counts."""
+        limits = self.diameters[class_index, None] * torch.tensor(self.thresholds, dtype=torch.float64,
+                                                                  device=errors.device)
+        return errors[:, None] < limits  # NaN compares False: a failure
+
     def _add_errors(self, class_index: torch.Tensor, errors: torch.Tensor) -> None:
         errors = torch.where(torch.isnan(errors), torch.full_like(errors, math.inf), errors)
         C = self.num_classes
-        limits = self.diameters[class_index, None] * torch.tensor(self.thresholds, dtype=torch.float64,
-                                                                  device=errors.device)
-        self.hits += torch.zeros_like(self.hits).index_add_(0, class_index, (errors[:, None] < limits).double())
+        self.hits += torch.zeros_like(self.hits).index_add_(0, class_index, self.correct(class_index, errors).double())
         self.count += torch.bincount(class_index, minlength=C).double()
         within = errors <= self.auc_max
         self.auc_sum += torch.zeros(C, dtype=torch.float64, device=errors.device).index_add_(
