@@ -102,18 +102,19 @@ def run_default(key: str) -> Any:
     """What runs of versions before a choice existed used: the default of the constructor argument the config
     key ``key`` (``model.net.seg_threshold``, say) sets."""
     owner, name = key.rsplit(".", 1)
-    if owner == "data.test_points" and name in default_test_points():
-        return default_test_points()[name]
+    test_points = default_test_points() if owner == "data.test_points" else {}
+    if name in test_points:
+        return test_points[name]
     return inspect.signature(DEFAULT_OWNERS[owner]).parameters[name].default
 
 
 def with_data_choices(data: dict[str, Any], setting: dict[str, Any]) -> dict[str, Any]:
-    """The DataModule config ``data`` with the setting's data choices (the test points') in a copy."""
-    data = {**data, "test_points": dict(data["test_points"])}
+    """The DataModule config ``data`` with the setting's data choices (``test_points.*``) in a copy."""
+    data = dict(data)
     for name, (part, key, kind) in TEST_TIME_CHOICES.items():
         if part == "data" and name in setting:
             group, leaf = key.split(".")
-            data[group][leaf] = list(setting[name]) if kind is tuple else setting[name]
+            data[group] = {**data[group], leaf: list(setting[name]) if kind is tuple else setting[name]}
     return data
 
 
