@@ -288,8 +288,8 @@ def crop_points(depth: np.ndarray, K: torch.Tensor, box: torch.Tensor, depth_sca
     K_crop = torch.as_tensor(K).detach().cpu().numpy().astype(np.float64)  # a copy; numpy's small ops are cheaper
     K_crop[0, 2] -= x1
     K_crop[1, 2] -= y1
-    points, pixels = depth_to_points(depth[y1:y2, x1:x2], torch.from_numpy(K_crop), depth_scale=depth_scale,
-                                     dtype=torch.float32, with_pixels=with_pixels)
+    points, pixels = depth_to_points(depth[y1:y2, x1:x2], K_crop, depth_scale=depth_scale, dtype=torch.float32,
+                                     with_pixels=with_pixels)
     if pixels is not None:
         pixels += torch.tensor([y1, x1], dtype=torch.int64)
     return points, pixels
