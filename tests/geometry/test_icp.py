@@ -168,3 +168,58 @@ def test_background_points_and_batch_neighbours_do_not_change_a_fit():
     assert torch.allclose(R[:1], alone[0], atol=1e-9) and torch.allclose(T[:1], alone[1], atol=1e-9)
     other = refine(row1[None, :900], torch.ones(1, 900, dtype=torch.bool), model[None], R0[1:], T_true[1:])
     assert torch.allclose(R[1:], other[0], atol=1e-9) and torch.allclose(T[1:], other[1], atol=1e-9)
+
+
+def test_a_distance_gate_leaves_far_pairs_out_of_the_fit():
+    g = torch.Generator().manual_seed(5)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64)
+    seen = _observation(model, R_true, T_true, g)
+    clutter = T_true + torch.tensor([0.0, 0.0, -0.15]) + 0.03 * torch.randn(len(seen) // 4, 3, generator=g,
+                                                                           dtype=torch.float64)
+    points = torch.cat([seen, clutter])[None]
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    R0 = axis_angle_to_matrix(R_true[:, 1], math.radians(5.0)) @ R_true
+    T0 = T_true + torch.tensor([0.005, 0.0, 0.0], dtype=torch.float64)
+    errors = {}
+    for gate in (math.inf, 0.02):
+        _, T, _ = icp(points, mask, model[None], R0[None], T0[None], iterations=30, max_distance=gate)
+        errors[gate] = (T[0] - T_true).norm().item()
+    assert errors[0.02] < 0.002 < errors[math.inf]
+    # A gate nothing passes leaves the pose as it was.
+    R, T, residual = icp(points, mask, model[None], R0[None], T0[None], iterations=3, max_distance=1e-9)
+    assert torch.allclose(R[0], R0) and torch.allclose(T[0], T0) and math.isinf(residual.item())
+
+
+def test_the_gate_stage_lets_the_model_resegment_the_points():
+    """A segmentation that keeps background next to the object and misses most of the object: the starts'
+    ICP on it ends off; the gate stage then fits every point near the model, from that pose."""
+    g = torch.Generator().manual_seed(6)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64)
+    seen = _observation(model, R_true, T_true, g)
+    background = T_true + torch.tensor([0.0, 0.0, -0.05]) + 0.02 * torch.randn(100, 3, generator=g,
+                                                                              dtype=torch.float64)
+    points = torch.cat([seen, background])[None]
+    mask = torch.zeros(points.shape[:2], dtype=torch.bool)
+    mask[0, : len(seen) // 3] = True  # a third of the object
+    mask[0, len(seen) :] = True  # and all the background
+    R0 = axis_angle_to_matrix(R_true[:, 1], math.radians(10.0)) @ R_true
+    plain = IcpRefinement(iterations=20, keep_fraction=0.95, yaw_steps=1, yaw_step_deg=30.0)
+    gated = IcpRefinement(iterations=20, keep_fraction=0.95, yaw_steps=1, yaw_step_deg=30.0, gate_iterations=15,
+                          gate_distance=0.02)
+    R_plain, T_plain = plain(points, mask, model[None], R0[None], T_true[None])
+    R_gated, T_gated = gated(points, mask, model[None], R0[None], T_true[None])
+    assert (T_plain[0] - T_true).norm() > 0.005
+    assert (T_gated[0] - T_true).norm() < 0.002
+    assert math.degrees(geodesic_angle(R_gated, R_true[None]).item()) < 2.0
+    # The stage is ICP over all the points with the gate, from the starts' result.
+    every = torch.ones_like(mask)
+    R_again, T_again, _ = icp(points, every, model[None], R_plain, T_plain, 15, max_distance=0.02)
+    assert torch.allclose(R_gated, R_again, atol=1e-9) and torch.allclose(T_gated, T_again, atol=1e-9)
+    with pytest.raises(ValueError, match="gate_iterations"):
+        IcpRefinement(iterations=5, gate_iterations=-1)
+    with pytest.raises(ValueError, match="gate_distance"):
+        IcpRefinement(iterations=5, gate_distance=0.0)
