@@ -5,9 +5,8 @@ estimate can be pulled onto the observed points: point-to-point ICP from the seg
 model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
 and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
-leaves the smallest mean distance. The network's segmentation decides which points ICP fits; where it is poor, a
-last stage can let the model decide instead (``gate_iterations``). ``docs/design_decisions.md`` says why,
-``docs/experiment_log.md`` what each setting measured.
+leaves the smallest mean distance. ``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
+setting measured.
 """
 
 from __future__ import annotations
@@ -71,14 +70,14 @@ def object_points_first(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch
 
 
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
-        iterations: int, keep_fraction: float = 1.0, max_distance: float = math.inf,
+        iterations: int, keep_fraction: float = 1.0,
         backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Point-to-point ICP of the model onto the observed points, every object of the batch at once.
 
     Each iteration pairs every observed object point with the nearest model point under the current pose, keeps
-    the ``keep_fraction`` closest pairs of the object (trimmed ICP: segmentation errors and sensor outliers go)
-    that are at most ``max_distance`` apart, and composes the pose with the rigid fit of those pairs. The observed
-    side is the one that is partial, so the pairs go from observed points to the model and never the other way.
+    the ``keep_fraction`` closest pairs of the object (trimmed ICP: segmentation errors and sensor outliers go),
+    and composes the pose with the rigid fit of those pairs. The observed side is the one that is partial, so the
+    pairs go from observed points to the model and never the other way.
 
     Args:
         points: (B, N, 3) observed points, camera frame, metres.
@@ -87,7 +86,6 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         R, T: (B, 3, 3), (B, 3) metres, the starting model-to-camera pose.
         iterations: ICP steps.
         keep_fraction: share of each object's pairs used per step, in (0, 1].
-        max_distance: pairs farther apart (metres) are left out of the step's fit (inf: none).
         backend: how the nearest model points are found (:func:`fsnet.ops.nearest.nearest_index`).
 
     Returns:
@@ -106,7 +104,7 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
         distance = torch.where(mask, (points - matched).norm(dim=-1), inf)  # (B, N)
         cut = distance.sort(dim=1).values.gather(1, (keep - 1).clamp(max=points.shape[1] - 1)[:, None])
-        pairs = mask & (distance <= cut) & (distance <= max_distance)
+        pairs = mask & (distance <= cut)
         dR, dt = rigid_fit(matched, points, pairs)
         R, T = dR @ R, (dR @ T[..., None])[..., 0] + dt
         kept = pairs.sum(dim=1)
@@ -129,11 +127,6 @@ class IcpRefinement:
         select_after: with several starts, run each this many steps, then only each object's best start for the
             rest of ``iterations`` (0: every start runs them all). Cheaper, but an early residual picks the
             wrong start more often.
-        gate_iterations: then this many steps more from the chosen pose in which the fitted points are all the
-            observed points (object and background) within ``gate_distance`` of the placed model, chosen anew
-            each step: background points that the segmentation kept leave, object points that it missed join
-            (0: the segmentation's points to the end).
-        gate_distance: that distance, metres.
     """
 
     iterations: int = 0
@@ -141,8 +134,6 @@ class IcpRefinement:
     yaw_steps: int = 0
     yaw_step_deg: float = 30.0
     select_after: int = 0
-    gate_iterations: int = 0
-    gate_distance: float = 0.01
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -150,10 +141,6 @@ class IcpRefinement:
         check_keep_fraction(self.keep_fraction)
         if self.select_after < 0:
             raise ValueError(f"icp select_after: expected a count >= 0, got {self.select_after}")
-        if self.gate_iterations < 0:
-            raise ValueError(f"icp gate_iterations: expected a count >= 0, got {self.gate_iterations}")
-        if not self.gate_distance > 0.0:
-            raise ValueError(f"icp gate_distance: expected a distance > 0 (metres), got {self.gate_distance}")
         if self.yaw_steps < 0:
             raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
         if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
@@ -174,11 +161,9 @@ class IcpRefinement:
 
     def __call__(self, points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor,
                  T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s (``points`` all the observed
-        points, ``mask`` the segmentation's object points among them)."""
+        """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s."""
         if not self.enabled or len(points) == 0:
             return R, T
-        observed = points
         points, mask = object_points_first(points, mask)
         starts = self.starts()
         first = self.iterations
@@ -195,8 +180,4 @@ class IcpRefinement:
         if first < self.iterations:
             best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,
                                     self.keep_fraction)
-        if self.gate_iterations:
-            every = torch.ones(observed.shape[:2], dtype=torch.bool, device=observed.device)
-            best_R, best_T, _ = icp(observed, every, model_points, best_R, best_T, self.gate_iterations,
-                                    max_distance=self.gate_distance)
         return best_R, best_T
