@@ -168,7 +168,7 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
                                                "rotation_green_weight": 0.8})
     assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight", "num_head_points",
                                       "icp_iterations", "icp_keep_fraction", "icp_yaw_steps", "icp_yaw_step_deg",
-                                      "icp_select_after", "icp_plane_distance", "icp_symmetric", "centre"}
+                                      "icp_select_after", "icp_symmetric", "centre"}
     assert chosen.data["test_points"]["sphere_factor"] == 1.3
     assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
     module = build_module(chosen)

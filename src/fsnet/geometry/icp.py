@@ -5,9 +5,7 @@ estimate can be pulled onto the observed points: point-to-point ICP from the seg
 model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
 and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
-leaves the smallest mean distance. The points it fits are the segmentation's, less those on the plane the object
-stands on when ``plane_distance`` > 0 (the table is where most of a poor mask's wrong points lie).
-``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
+leaves the smallest mean distance. ``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
 setting measured.
 """
 
@@ -19,7 +17,6 @@ from dataclasses import dataclass
 import torch
 
 from fsnet.geometry.rotation import axis_angle_to_matrix
-from fsnet.geometry.support_plane import off_plane
 from fsnet.ops.nearest import nearest_index
 
 
@@ -130,8 +127,6 @@ class IcpRefinement:
         select_after: with several starts, run each this many steps, then only each object's best start for the
             rest of ``iterations`` (0: every start runs them all). Cheaper, but an early residual picks the
             wrong start more often.
-        plane_distance: drop the object points within this distance (metres) of the support plane found among
-            the background points (:func:`fsnet.geometry.support_plane.off_plane`) before fitting (0: keep them).
     """
 
     iterations: int = 0
@@ -139,7 +134,6 @@ class IcpRefinement:
     yaw_steps: int = 0
     yaw_step_deg: float = 30.0
     select_after: int = 0
-    plane_distance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -147,8 +141,6 @@ class IcpRefinement:
         check_keep_fraction(self.keep_fraction)
         if self.select_after < 0:
             raise ValueError(f"icp select_after: expected a count >= 0, got {self.select_after}")
-        if not self.plane_distance >= 0.0:
-            raise ValueError(f"icp plane_distance: expected a distance >= 0 (metres), got {self.plane_distance}")
         if self.yaw_steps < 0:
             raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
         if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
@@ -172,8 +164,6 @@ class IcpRefinement:
         """The refined ``(R (B, 3, 3), T (B, 3))``; arguments as :func:`icp`'s."""
         if not self.enabled or len(points) == 0:
             return R, T
-        if self.plane_distance > 0.0:
-            mask = off_plane(points, mask, self.plane_distance)
         points, mask = object_points_first(points, mask)
         starts = self.starts()
         first = self.iterations

@@ -14,7 +14,6 @@ icp_keep_fraction: 1.0      # share of each object's closest point pairs fitted 
 icp_yaw_steps: 0            # also start ICP turned about the estimate's y axis, this many steps each way
 icp_yaw_step_deg: 30.0      # the angle between those starts
 icp_select_after: 0         # several starts: each runs this many steps, then only the best goes on (0: all run all)
-icp_plane_distance: 0.0     # drop the object points this close (metres) to the plane the object stands on (0: off)
 icp_symmetric: true         # also refine the objects evaluated with ADD-S (any symmetry)
 icp_model_points: 2000      # points per model surface ICP fits
 
