@@ -12,7 +12,9 @@ which data (and point settings) to use; ``--test-time NAME=VALUE`` replaces the 
 The segmentation columns give, per class, the median precision and recall of the predicted object mask against the
 ground truth (``seg P``, ``seg R``); on BOP data also the share of objects whose ADD(-S) fails (an error not below
 the metric's threshold, 0.1 diameter) and the share of those failures with a mask precision under 0.9 (``fail``,
-``P<.9|fail``).
+``P<.9|fail``). There it also counts the failures left when ICP (``--test-time icp_iterations=...``) fits the
+ground-truth object points instead of the predicted ones, the network's outputs unchanged: how much of what
+fails is the segmentation's (without ICP the mask changes no pose, and the two counts agree).
 
 ``--iou-oracle`` adds which part limits the box IoU: the fraction of objects over exact IoU 0.5 with the
 predicted pose, with one part replaced by the truth (rotation R, translation T or size S), and with the
@@ -32,6 +34,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 import torch
@@ -112,6 +115,12 @@ def iou_oracle_rows(pose: dict, pose_gt_mask: dict, batch: dict) -> list[list[fl
     return rows
 
 
+def add_failures(metric: Any, pose: dict[str, torch.Tensor], batch: dict[str, Any]) -> torch.Tensor:
+    """(B,) bool: the objects whose ADD(-S) error is not below the metric's first threshold."""
+    error = metric.errors(batch["category"], pose["R"], pose["T"], batch["R"], batch["T"])
+    return ~metric.correct(batch["category"], error)[:, 0]
+
+
 def _class_cells(r: np.ndarray) -> list[str]:
     """One class's printed cells from its rows (category, green, red, T cm, size, seg P, seg R, failed)."""
     med = np.median(r[:, 1:5], axis=0)
@@ -176,11 +185,13 @@ def main(argv: list[str] | None = None) -> None:
             size = ((pose["size"] - batch["size"]).abs() / batch["size"]).mean(dim=-1)
             precision, recall = mask_precision_recall(outputs["head_mask"], batch["labels"] == 1)
             failed = torch.full_like(green, float("nan"))
+            failed_on_true_mask = failed
             if add_metric is not None:
-                error = add_metric.errors(batch["category"], pose["R"], pose["T"], batch["R"], batch["T"])
-                failed = (~add_metric.correct(batch["category"], error)[:, 0]).to(green.dtype)  # its first threshold
+                failed = add_failures(add_metric, pose, batch).to(green.dtype)
+                true_mask = {**outputs, "head_mask": batch["labels"] == 1}
+                failed_on_true_mask = add_failures(add_metric, model.poses(true_mask, batch), batch).to(green.dtype)
             rows.append(torch.stack([batch["category"].float(), green, red, t_cm, size, precision.to(green.dtype),
-                                     recall.to(green.dtype), failed], dim=1))
+                                     recall.to(green.dtype), failed, failed_on_true_mask], dim=1))
             if args.iou_oracle:
                 on_gt_mask = model.net(batch["points"], batch["category"], object_mask=batch["labels"] == 1)
                 pose_gt_mask = model.poses(on_gt_mask, batch)
@@ -200,7 +211,8 @@ def main(argv: list[str] | None = None) -> None:
         poor = table[:, 5] < POOR_PRECISION
         print(f"ADD(-S) failures: {int(failed.sum())} of {len(table)} objects; mask precision under "
               f"{POOR_PRECISION}: {int((poor & failed).sum())} of the failures, {int((poor & ~failed).sum())} of the "
-              f"{int((~failed).sum())} others")
+              f"{int((~failed).sum())} others; with the ground-truth mask instead of the predicted one "
+              f"{int((table[:, 8] == 1).sum())} failures")
     print(f"all objects: median green {np.median(table[:, 1]):.1f} deg, red (where defined) "
           f"{np.median(table[asymmetric, 2]) if asymmetric.any() else float('nan'):.1f} deg, translation "
           f"{np.median(table[:, 3]):.2f} cm, relative size error {np.median(table[:, 4]):.3f}")
