@@ -217,9 +217,12 @@ def test_pose_error_breakdown_takes_the_test_time_choices(linemod_ckpt, tiny_bop
         tables.append(capsys.readouterr().out.strip().splitlines())
     assert tables[0][0] == tables[1][0] and tables[0][1].startswith("obj_000001")
     assert tables[0][-1] != tables[1][-1]  # the refined poses have other errors
-    counts = re.search(r"ADD\(-S\) failures: (\d+) of (\d+) objects.*ground-truth mask instead of the predicted one "
-                       r"(\d+) failures", "\n".join(tables[1]))
-    failed, objects, failed_on_true_mask = (int(g) for g in counts.groups())
-    assert 0 <= failed_on_true_mask <= objects and 0 <= failed <= objects
+    counts = []
+    for table in tables:
+        found = re.search(r"ADD\(-S\) failures: (\d+) of (\d+) objects.*ground-truth mask instead of the predicted "
+                          r"one (\d+) failures", "\n".join(table))
+        counts.append([int(g) for g in found.groups()])
+    assert counts[0][0] == counts[0][2]  # without ICP the mask changes no pose
+    assert all(0 <= c[2] <= c[1] for c in counts)
     with pytest.raises(SystemExit, match="data comes from the overrides"):
         breakdown.main([*overrides, "--test-time", "sphere_factor=1.2"])
