@@ -170,3 +170,30 @@ def test_native_ties_give_the_same_kernel_gradient_and_feature_total():
     (kn, fn), (kt, ft) = grads["native"], grads["torch"]
     assert torch.allclose(kn, kt, atol=1e-5)
     assert torch.allclose(fn[0, :10] + fn[0, 10:], ft[0, :10] + ft[0, 10:], atol=1e-5)
+
+
+def test_the_default_chunk_is_cache_sized_on_the_cpu_and_memory_sized_elsewhere(monkeypatch):
+    """A GPU takes the torch formulation (the native kernels are CPU-only); with the CPU's cache-sized chunks it
+    would issue thousands of small launches per forward, so off the CPU the chunks are large."""
+    import sys
+
+    from fsnet.ops import ACCELERATOR_CHUNK_ELEMS, DEFAULT_CHUNK_ELEMS, chunk_elements
+
+    assert chunk_elements(torch.device("cpu")) == DEFAULT_CHUNK_ELEMS
+    assert chunk_elements(torch.device("meta")) == ACCELERATOR_CHUNK_ELEMS >= 64 * DEFAULT_CHUNK_ELEMS
+    module = sys.modules["fsnet.ops.support_max"]
+    chosen = []
+
+    def record(dirs, kernel, feats, neighbors, num_supports, chunk_elems):
+        chosen.append(chunk_elems)
+        return dirs.new_empty(dirs.shape[0], kernel.shape[1] // num_supports)
+
+    monkeypatch.setattr(module.ChunkedSupportMax, "apply", record)
+    b, n, k, s, c = 2, 16, 4, 3, 5
+    for device in ("cpu", "meta"):  # meta: a device that is not the CPU, without needing one
+        d = torch.randn(b, n, k, 3).to(device)
+        kernel = torch.randn(3, s * c).to(device)
+        nbr = torch.zeros(b, n, k, dtype=torch.long).to(device)
+        support_max(d, kernel, nbr, s, backend="torch")
+    support_max(d, kernel, nbr, s, backend="torch", chunk_elems=99)  # an explicit size wins
+    assert chosen == [DEFAULT_CHUNK_ELEMS, ACCELERATOR_CHUNK_ELEMS, 99]

@@ -28,7 +28,14 @@ from fsnet.ops.native import native_kernel, native_kernel_error
 from fsnet.ops.nearest import nearest_index
 from fsnet.ops.randperm_prefix import randperm_prefix
 from fsnet.ops.sampling import POOL_SAMPLING_MODES, farthest_point_sample, pool_sample_indices, spatial_order
-from fsnet.ops.support_max import DEFAULT_CHUNK_ELEMS, ChunkedSupportMax, NativeSupportMax, support_max
+from fsnet.ops.support_max import (
+    ACCELERATOR_CHUNK_ELEMS,
+    DEFAULT_CHUNK_ELEMS,
+    ChunkedSupportMax,
+    NativeSupportMax,
+    chunk_elements,
+    support_max,
+)
 from fsnet.ops.validation import check_points
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -26,9 +26,19 @@ from fsnet.ops.gather import flat_index
 from fsnet.ops.native import native_kernel
 
 DEFAULT_CHUNK_ELEMS = 1 << 17
-"""Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time (512 KiB of
-float32: the few buffers of a chunk stay in the L2 cache of the CPUs this was tuned on; smaller chunks lose
+"""Values of the (points, k, S*C) neighbour tensor that :func:`support_max` processes at a time on the CPU (512 KiB
+of float32: the few buffers of a chunk stay in the L2 cache of the CPUs this was tuned on; smaller chunks lose
 to the per-op overhead, larger ones to cache misses)."""
+ACCELERATOR_CHUNK_ELEMS = 1 << 25
+"""The same on any other device (a GPU): each chunk costs a handful of kernel launches whatever its size, so the
+chunks are as large as memory allows (128 MiB of float32 per buffer, at most four buffers in the backward pass):
+the paper-width network's forward on 5 objects of 1028 points takes 7 chunks in all instead of 1184 (each of a
+few launches)."""
+
+
+def chunk_elements(device: torch.device) -> int:
+    """The default chunk size of :func:`support_max` on ``device``."""
+    return DEFAULT_CHUNK_ELEMS if device.type == "cpu" else ACCELERATOR_CHUNK_ELEMS
 
 
 @contextmanager
@@ -213,8 +223,8 @@ def support_max(
         support_features: optional (B, N, S*C) per-point support features (before gathering).
         order: optional (B, N) permutation in which to process the points; a spatially coherent one
             (:func:`~fsnet.ops.spatial_order`) keeps the gathered feature rows of a chunk in cache. Speed only.
-        chunk_elems: values of the neighbour tensor processed at a time (default
-            :data:`DEFAULT_CHUNK_ELEMS`). Speed only, ``torch`` backend only.
+        chunk_elems: values of the neighbour tensor processed at a time (default: :func:`chunk_elements` of the
+            inputs' device). Speed only, ``torch`` backend only.
         backend: one of :data:`~fsnet.ops.backend.KERNEL_BACKENDS`. Speed only.
         centre: optional (B, N, C) added to the output (the graph conv's centre term; the native kernel
             adds it on the fly, which saves a pass over the output).
@@ -255,7 +265,7 @@ def support_max(
         flat_order = flat_index(order, n).reshape(-1)
         dirs, flat_nbr = dirs.index_select(0, flat_order), flat_nbr.index_select(0, flat_order)
     if chunk_elems is None:
-        chunk_elems = DEFAULT_CHUNK_ELEMS
+        chunk_elems = chunk_elements(dirs.device)
     out = ChunkedSupportMax.apply(dirs, kernel, feats, flat_nbr, num_supports, chunk_elems)
     if order is not None:
         inverse = torch.empty_like(flat_order)
