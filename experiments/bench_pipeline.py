@@ -16,6 +16,7 @@ Usage::
 
     python experiments/bench_pipeline.py                       # 12 frames, both widths, 2 threads
     python experiments/bench_pipeline.py --frames 24 --widths fsnet --repeats 2
+    python experiments/bench_pipeline.py --device cuda          # the networks on a GPU (points stay on the CPU)
 """
 
 from __future__ import annotations
@@ -62,7 +63,13 @@ def make_frames(root: Path, frames: int) -> NocsObjectDataset:
     return NocsObjectDataset(root, "test", points=points)
 
 
-def build_estimator(width: str, points: PointConfig) -> PoseEstimator:
+def synchronize(device: torch.device) -> None:
+    """Wait for the device's queued work, so that the clock reads what it took (a no-op on the CPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def build_estimator(width: str, points: PointConfig, device: torch.device) -> PoseEstimator:
     """Randomly initialised networks of the given shape-network width and YOLOv3-tiny, in an estimator."""
     cfg = compose_config("train", [f"model={width}"])
     GlobalHydra.instance().clear()
@@ -72,7 +79,8 @@ def build_estimator(width: str, points: PointConfig) -> PoseEstimator:
     detector = instantiate(cfg.model, _convert_="all")
     detector.net.set_anchors(torch.tensor(TINY_ANCHORS) * (DETECTOR_INPUT[1] / 416))
     detector.net.init_output_biases(DETECTOR_INPUT)
-    return PoseEstimator(pose, points, detector=detector, detector_image_size=DETECTOR_INPUT, fuse=True)
+    return PoseEstimator(pose, points, detector=detector, detector_image_size=DETECTOR_INPUT, device=device,
+                         fuse=True)
 
 
 def run_frame(estimator: PoseEstimator, dataset: NocsObjectDataset, f: int, image: np.ndarray,
@@ -90,15 +98,20 @@ def run_frame(estimator: PoseEstimator, dataset: NocsObjectDataset, f: int, imag
 def networks_alone(estimator: PoseEstimator, image: np.ndarray, objects: int, n_points: int,
                    generator: torch.Generator) -> tuple[float, float]:
     """(detector forward ms, shape-network forward ms) at the pipeline's batch sizes (1 frame, ``objects``)."""
+    device = estimator.device
     tensor, _ = letterbox_input(image, DETECTOR_INPUT)
     points = torch.randn(objects, n_points, 3, generator=generator) * 0.05 + torch.tensor([0.05, -0.02, 0.7])
     category = torch.randint(0, 6, (objects,), generator=generator)
+    tensor, points, category = tensor.to(device), points.to(device), category.to(device)
     with torch.inference_mode():
+        synchronize(device)
         t0 = time.perf_counter()
         estimator.detector.net(tensor[None])
+        synchronize(device)
         t1 = time.perf_counter()
         if objects:
             estimator.pose_model.net(points, category)
+        synchronize(device)
         t2 = time.perf_counter()
     return 1000 * (t1 - t0), 1000 * (t2 - t1)
 
@@ -109,6 +122,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=1, help="passes over the frames")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--widths", nargs="+", default=list(WIDTHS), choices=WIDTHS)
+    parser.add_argument("--device", type=torch.device, default=torch.device("cpu"),
+                        help="where the networks run (cpu, cuda); the point extraction stays on the CPU")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -118,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
         dataset = make_frames(Path(tmp) / "data", args.frames)
         frames = [(f, frame.load_color(), frame.load_depth()) for f, frame in enumerate(dataset.frames)]
         for width in args.widths:
-            estimator = build_estimator(width, dataset.cfg)
+            estimator = build_estimator(width, dataset.cfg, args.device)
             generator = torch.Generator().manual_seed(0)
             for f, image, depth in frames[:2]:  # warm-up: kernel loading, allocator, first-call costs
                 run_frame(estimator, dataset, f, image, depth)
@@ -137,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
             total = np.asarray(stages["total"])
             ratio = total.sum() / (det_ms.sum() + shape_ms.sum())
             print(f"\n{width} + yolov3_tiny ({DETECTOR_INPUT[0]}x{DETECTOR_INPUT[1]}), {len(total)} frames of 640x480, "
-                  f"{np.mean(objects):.1f} objects per frame, {args.threads} threads")
+                  f"{np.mean(objects):.1f} objects per frame, {args.threads} threads, networks on {args.device}")
             for s in (*STAGES, "total"):
                 v = stages[s]
                 print(f"  {s:<8} mean {statistics.fmean(v):7.1f} ms   median {statistics.median(v):7.1f} ms   "
