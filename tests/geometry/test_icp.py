@@ -168,3 +168,38 @@ def test_background_points_and_batch_neighbours_do_not_change_a_fit():
     assert torch.allclose(R[:1], alone[0], atol=1e-9) and torch.allclose(T[:1], alone[1], atol=1e-9)
     other = refine(row1[None, :900], torch.ones(1, 900, dtype=torch.bool), model[None], R0[1:], T_true[1:])
     assert torch.allclose(R[1:], other[0], atol=1e-9) and torch.allclose(T[1:], other[1], atol=1e-9)
+
+
+def test_a_shrinking_gate_keeps_background_points_out_of_the_fit():
+    """Background that the mask kept, a few centimetres from the object: trimming 5 % leaves most of it in the
+    fit and the pose drifts; a gate shrinking from 5 to 1 cm leaves it out once the model is near the object."""
+    g = torch.Generator().manual_seed(5)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64)
+    seen = _observation(model, R_true, T_true, g)
+    clutter = T_true + torch.tensor([0.0, 0.0, -0.08]) + 0.02 * torch.randn(len(seen) // 5, 3, generator=g,
+                                                                           dtype=torch.float64)
+    points = torch.cat([seen, clutter])[None]
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    R0 = axis_angle_to_matrix(R_true[:, 1], math.radians(10.0)) @ R_true
+    T0 = T_true + torch.tensor([0.01, 0.0, 0.01], dtype=torch.float64)
+    errors = {}
+    for gate_start in (0.0, 0.05):
+        refine = IcpRefinement(iterations=30, keep_fraction=0.95, gate_start=gate_start, gate_end=0.01)
+        _, T = refine(points, mask, model[None], R0[None], T0[None])
+        errors[gate_start] = (T[0] - T_true).norm().item()
+    assert errors[0.05] < 0.002 < errors[0.0]
+    gates = IcpRefinement(iterations=3, gate_start=0.04, gate_end=0.01).gates()
+    assert gates == pytest.approx([0.04, 0.02, 0.01])
+    assert IcpRefinement(iterations=3).gates() is None
+    # Selecting after 10 steps: the best start goes on with the rest of the same schedule.
+    staged = IcpRefinement(iterations=30, keep_fraction=0.95, yaw_steps=1, gate_start=0.05, gate_end=0.01,
+                           select_after=10)(points, mask, model[None], R0[None], T0[None])
+    assert (staged[1][0] - T_true).norm() < 0.002
+    with pytest.raises(ValueError, match="gates"):
+        IcpRefinement(iterations=5, gate_start=0.05, gate_end=0.0)
+    with pytest.raises(ValueError, match="gates"):
+        IcpRefinement(iterations=5, gate_start=-0.01)
+    with pytest.raises(ValueError, match="one per step"):
+        icp(points, mask, model[None], R0[None], T0[None], iterations=3, gates=[0.05, 0.01])

@@ -5,13 +5,16 @@ estimate can be pulled onto the observed points: point-to-point ICP from the seg
 model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
 and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
-leaves the smallest mean distance. ``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
+leaves the smallest mean distance. A distance gate that shrinks over the steps (``gate_start`` to ``gate_end``)
+keeps the background points a poor segmentation lets through out of the fit once the model is near them.
+``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
 setting measured.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -70,14 +73,15 @@ def object_points_first(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch
 
 
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
-        iterations: int, keep_fraction: float = 1.0,
+        iterations: int, keep_fraction: float = 1.0, gates: Sequence[float] | None = None,
         backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Point-to-point ICP of the model onto the observed points, every object of the batch at once.
 
     Each iteration pairs every observed object point with the nearest model point under the current pose, keeps
     the ``keep_fraction`` closest pairs of the object (trimmed ICP: segmentation errors and sensor outliers go),
-    and composes the pose with the rigid fit of those pairs. The observed side is the one that is partial, so the
-    pairs go from observed points to the model and never the other way.
+    leaves out those farther apart than the step's gate, and composes the pose with the rigid fit of those pairs.
+    The observed side is the one that is partial, so the pairs go from observed points to the model and never
+    the other way.
 
     Args:
         points: (B, N, 3) observed points, camera frame, metres.
@@ -86,29 +90,34 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
         R, T: (B, 3, 3), (B, 3) metres, the starting model-to-camera pose.
         iterations: ICP steps.
         keep_fraction: share of each object's pairs used per step, in (0, 1].
+        gates: per step the largest pair distance fitted (metres; ``iterations`` values), or None: no gate.
         backend: how the nearest model points are found (:func:`fsnet.ops.nearest.nearest_index`).
 
     Returns:
         ``(R, T, residual)``: the refined pose and (B,) the mean distance of the kept pairs at the last step
-        (metres; inf for a row without object points).
+        (metres; inf for a row without object points). The residual ignores the gate, so that starts whose
+        gates kept different pairs compare on the same trimmed share.
     """
     check_keep_fraction(keep_fraction)
+    if gates is not None and len(gates) != iterations:
+        raise ValueError(f"icp: expected {iterations} gates, one per step, got {len(gates)}")
     points, mask = object_points_first(points, mask)
     inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
     count = mask.sum(dim=1)
     keep = (count.to(points.dtype) * keep_fraction).ceil().long().clamp(min=1)
     residual = torch.full((len(points),), float("inf"), dtype=points.dtype, device=points.device)
-    for _ in range(iterations):
+    for step in range(iterations):
         placed = model_points @ R.transpose(1, 2) + T[:, None]
         # The compiled nearest-point kernel where it runs: no (B, N, S) distance matrix.
         matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
         distance = torch.where(mask, (points - matched).norm(dim=-1), inf)  # (B, N)
         cut = distance.sort(dim=1).values.gather(1, (keep - 1).clamp(max=points.shape[1] - 1)[:, None])
-        pairs = mask & (distance <= cut)
+        trimmed = mask & (distance <= cut)
+        pairs = trimmed if gates is None else trimmed & (distance <= gates[step])
         dR, dt = rigid_fit(matched, points, pairs)
         R, T = dR @ R, (dR @ T[..., None])[..., 0] + dt
-        kept = pairs.sum(dim=1)
-        residual = torch.where(pairs, distance, torch.zeros_like(distance)).sum(dim=1) / kept.clamp(min=1)
+        kept = trimmed.sum(dim=1)
+        residual = torch.where(trimmed, distance, torch.zeros_like(distance)).sum(dim=1) / kept.clamp(min=1)
         residual = torch.where(kept > 0, residual, inf)
     return R, T, residual
 
@@ -127,6 +136,10 @@ class IcpRefinement:
         select_after: with several starts, run each this many steps, then only each object's best start for the
             rest of ``iterations`` (0: every start runs them all). Cheaper, but an early residual picks the
             wrong start more often.
+        gate_start, gate_end: leave the pairs farther apart than a gate out of each step's fit, the gate
+            shrinking geometrically from ``gate_start`` at the first step to ``gate_end`` at the last (metres;
+            ``gate_start`` 0: no gate). Far background points then stop pulling the model once it is near the
+            object, while the first steps can still move it by centimetres.
     """
 
     iterations: int = 0
@@ -134,6 +147,8 @@ class IcpRefinement:
     yaw_steps: int = 0
     yaw_step_deg: float = 30.0
     select_after: int = 0
+    gate_start: float = 0.0
+    gate_end: float = 0.01
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -141,6 +156,9 @@ class IcpRefinement:
         check_keep_fraction(self.keep_fraction)
         if self.select_after < 0:
             raise ValueError(f"icp select_after: expected a count >= 0, got {self.select_after}")
+        if self.gate_start < 0.0 or (self.gate_start > 0.0 and not self.gate_end > 0.0):
+            raise ValueError(f"icp gates: expected gate_start 0 (off) or > 0 with gate_end > 0 (metres), got "
+                             f"{self.gate_start} and {self.gate_end}")
         if self.yaw_steps < 0:
             raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
         if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
@@ -150,6 +168,13 @@ class IcpRefinement:
     @property
     def enabled(self) -> bool:
         return self.iterations > 0
+
+    def gates(self) -> list[float] | None:
+        """The gate of every step (metres), or None without one."""
+        if self.gate_start == 0.0:
+            return None
+        ratio = self.gate_end / self.gate_start
+        return [self.gate_start * ratio ** (i / max(self.iterations - 1, 1)) for i in range(self.iterations)]
 
     def starts(self) -> tuple[float, ...]:
         """The turns about y (radians) ICP starts from."""
@@ -173,11 +198,12 @@ class IcpRefinement:
         k, b = len(starts), len(points)
         angles = torch.tensor(starts, dtype=R.dtype, device=R.device).repeat_interleave(b)
         turned = axis_angle_to_matrix(R[:, :, 1].repeat(k, 1), angles) @ R.repeat(k, 1, 1)
+        gates = self.gates()
         R_k, T_k, residual = icp(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), turned,
-                                 T.repeat(k, 1), first, self.keep_fraction)
+                                 T.repeat(k, 1), first, self.keep_fraction, None if gates is None else gates[:first])
         best = residual.view(k, b).argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
         best_R, best_T = R_k[best], T_k[best]
         if first < self.iterations:
             best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,
-                                    self.keep_fraction)
+                                    self.keep_fraction, None if gates is None else gates[first:])
         return best_R, best_T

@@ -69,6 +69,8 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "icp_yaw_steps": ("model", "icp_yaw_steps", int),
     "icp_yaw_step_deg": ("model", "icp_yaw_step_deg", float),
     "icp_select_after": ("model", "icp_select_after", int),
+    "icp_gate_start": ("model", "icp_gate_start", float),
+    "icp_gate_end": ("model", "icp_gate_end", float),
     "icp_symmetric": ("model", "icp_symmetric", bool),
     "centre": ("data", "test_points.centre", tuple),
 }

@@ -14,6 +14,8 @@ icp_keep_fraction: 1.0      # share of each object's closest point pairs fitted 
 icp_yaw_steps: 0            # also start ICP turned about the estimate's y axis, this many steps each way
 icp_yaw_step_deg: 30.0      # the angle between those starts
 icp_select_after: 0         # several starts: each runs this many steps, then only the best goes on (0: all run all)
+icp_gate_start: 0.0         # pairs farther apart (metres) left out of ICP's first step (0: no gate), the gate
+icp_gate_end: 0.01          # shrinking geometrically to this at its last step
 icp_symmetric: true         # also refine the objects evaluated with ADD-S (any symmetry)
 icp_model_points: 2000      # points per model surface ICP fits
 
