@@ -7,8 +7,7 @@ and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
 leaves the smallest mean distance. A distance gate that shrinks over the steps (``gate_start`` to ``gate_end``)
 keeps the background points a poor segmentation lets through out of the fit once the model is near them.
-``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each
-setting measured.
+``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each setting measured.
 """
 
 from __future__ import annotations

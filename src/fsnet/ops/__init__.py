@@ -6,7 +6,8 @@
 - :func:`unit_vectors` and :func:`neighbor_directions` (unit vectors to the neighbours).
 - :func:`farthest_point_sample`, :func:`pool_sample_indices` (which points a pooling layer keeps),
   :func:`spatial_order` (a Z-order curve to order work).
-- :func:`support_max`: the neighbour max of the 3DGC layers, native kernel or chunked torch ops.
+- :func:`support_max`: the neighbour max of the 3DGC layers, native kernel or chunked torch ops
+  (:func:`chunk_elements`: the chunk size for a device).
 - :func:`gather_sum_`: gathered rows added in place, with ReLU (native kernel only).
 - :func:`chamfer_distance`: the weighted squared Chamfer distance (FS-Net's reconstruction loss and metric).
 - :func:`randperm_prefix`: the first entries of ``torch.randperm`` (the point sampler's draw), native kernel
