@@ -63,12 +63,6 @@ def make_frames(root: Path, frames: int) -> NocsObjectDataset:
     return NocsObjectDataset(root, "test", points=points)
 
 
-def synchronize(device: torch.device) -> None:
-    """Wait for the device's queued work, so that the clock reads what it took (a no-op on the CPU)."""
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def build_estimator(width: str, points: PointConfig, device: torch.device) -> PoseEstimator:
     """Randomly initialised networks of the given shape-network width and YOLOv3-tiny, in an estimator."""
     cfg = compose_config("train", [f"model={width}"])
@@ -104,14 +98,14 @@ def networks_alone(estimator: PoseEstimator, image: np.ndarray, objects: int, n_
     category = torch.randint(0, 6, (objects,), generator=generator)
     tensor, points, category = tensor.to(device), points.to(device), category.to(device)
     with torch.inference_mode():
-        synchronize(device)
+        estimator.synchronize()
         t0 = time.perf_counter()
         estimator.detector.net(tensor[None])
-        synchronize(device)
+        estimator.synchronize()
         t1 = time.perf_counter()
         if objects:
             estimator.pose_model.net(points, category)
-        synchronize(device)
+        estimator.synchronize()
         t2 = time.perf_counter()
     return 1000 * (t1 - t0), 1000 * (t2 - t1)
 

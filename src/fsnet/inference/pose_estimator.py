@@ -221,7 +221,8 @@ class PoseEstimator:
                    pose_ckpt.data.get("intrinsics"), device, fuse)
 
     # ---------------------------------------------------------------------------------------- stages
-    def _sync(self) -> None:
+    def synchronize(self) -> None:
+        """Wait for the device's queued work, so that a clock read afterwards includes it (no-op on the CPU)."""
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
 
@@ -269,7 +270,7 @@ class PoseEstimator:
         timings = {}
         start = time.perf_counter()
         queries = self.detect(color) if boxes is None else queries_from_boxes(boxes, depth.shape, self.classes)
-        self._sync()
+        self.synchronize()
         timings["detect"] = 1000 * (time.perf_counter() - start) if boxes is None else 0.0
         poses = self.estimate_objects(depth, K, queries, frame_index=frame_index,
                                       depth_scale=default_scale if depth_scale is None else float(depth_scale))
@@ -309,7 +310,7 @@ class PoseEstimator:
                 t0 = time.perf_counter()
                 inputs = {k: batch[k].to(self.device) for k in ("points", "category", "mean_size")}
                 outputs = self.pose_model(inputs)
-                self._sync()
+                self.synchronize()
                 t1 = time.perf_counter()
                 timings["network"] = 1000 * (t1 - t0)
                 pose = self.pose_model.poses(outputs, inputs)
