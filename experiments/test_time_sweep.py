@@ -14,8 +14,8 @@ choice at a time around the run's values:
 - ``model.net.num_head_points``: how many of the segmented points the heads see (they pool by a max, so a count
   above the object's points shows them all);
 - ``model.icp_iterations``, ``model.icp_keep_fraction``, ``model.icp_yaw_steps``, ``model.icp_yaw_step_deg``,
-  ``model.icp_select_after``, ``model.icp_gate_start``, ``model.icp_gate_end``, ``model.icp_symmetric``: ICP
-  refinement of the poses against the objects' models (instance-level data only;
+  ``model.icp_select_after``, ``model.icp_gate_start``, ``model.icp_gate_end``, ``model.icp_inlier_distance``,
+  ``model.icp_symmetric``: ICP refinement of the poses against the objects' models (instance-level data only;
   :class:`fsnet.geometry.icp.IcpRefinement`);
 - ``data.test_points.centre``: where the sphere is centred, the sources tried in order (``--centre box_centre
   box_median,box_centre``: one row per list; :data:`fsnet.data.components.points.CENTRE_SOURCES`).
@@ -74,7 +74,7 @@ DEFAULT_VALUES: dict[str, list[float]] = {"sphere_factor": [0.8, 1.0, 1.2, 1.5],
                                          "rotation_green_weight": [0.5, 0.6, 0.75, 0.9], "num_head_points": [],
                                          "icp_iterations": [], "icp_keep_fraction": [], "icp_yaw_steps": [],
                                          "icp_yaw_step_deg": [], "icp_select_after": [], "icp_gate_start": [],
-                                         "icp_gate_end": [], "icp_symmetric": [],
+                                         "icp_gate_end": [], "icp_inlier_distance": [], "icp_symmetric": [],
                                          "centre": []}
 """The values tried when the command line names none (none for the head point count, which depends on the run's
 points, for the ICP refinement, which needs instance-level data, and for the cut's centre)."""

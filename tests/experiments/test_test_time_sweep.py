@@ -56,7 +56,7 @@ def test_a_run_is_scored_on_its_validation_frames_per_setting(tiny_root, tmp_pat
     base = {"sphere_factor": 1.0, "seg_threshold": 0.5, "rotation_green_weight": 0.5, "num_head_points": heads,
             "icp_iterations": 0, "icp_keep_fraction": 1.0, "icp_yaw_steps": 0, "icp_yaw_step_deg": 30.0,
             "icp_select_after": 0, "icp_gate_start": 0.0, "icp_gate_end": 0.01,
-            "icp_symmetric": True, "centre": ["detection", "box_centre", "box_median"]}
+            "icp_inlier_distance": 0.0, "icp_symmetric": True, "centre": ["detection", "box_centre", "box_median"]}
     assert settings == [base, {**base, "sphere_factor": 0.3}, {**base, "seg_threshold": 0.95},
                         {**base, "rotation_green_weight": 0.9}, {**base, "num_head_points": 2 * heads}]
     assert doc["validation_frames"] >= 2 and doc["checkpoint"].endswith("last.ckpt")

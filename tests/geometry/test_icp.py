@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from fsnet.geometry.icp import IcpRefinement, icp, rigid_fit
+from fsnet.geometry.icp import IcpRefinement, icp, inlier_share, rigid_fit
 from fsnet.geometry.rotation import axis_angle_to_matrix, geodesic_angle, random_rotation
 
 
@@ -203,3 +203,34 @@ def test_a_shrinking_gate_keeps_background_points_out_of_the_fit():
         IcpRefinement(iterations=5, gate_start=-0.01)
     with pytest.raises(ValueError, match="one per step"):
         icp(points, mask, model[None], R0[None], T0[None], iterations=3, gates=[0.05, 0.01])
+
+
+def test_the_inlier_share_picks_the_start_that_a_few_far_points_would_lose():
+    """Two fitted starts of one object whose mask holds 10 % background 15 cm off: the true pose leaves 90 % of
+    the points on the model, a pose 2 cm off far fewer. Given residuals that favour the wrong pose (as far mask
+    points can), the residual picks it and the inlier share picks the true one; equal shares fall back to the
+    residual."""
+    g = torch.Generator().manual_seed(6)
+    model = _object(g)
+    R_true = random_rotation(1, generator=g, dtype=torch.float64)[0]
+    T_true = torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64)
+    seen = (model @ R_true.T + T_true)[:900]
+    background = seen[:100] + torch.tensor([0.0, 0.15, 0.0], dtype=torch.float64)
+    points = torch.cat([seen, background])[None]
+    mask = torch.ones(points.shape[:2], dtype=torch.bool)
+    share = inlier_share(points, mask, model[None], R_true[None], T_true[None], 0.005)
+    assert share.item() == pytest.approx(0.9, abs=0.01)
+    assert inlier_share(points, torch.zeros_like(mask), model[None], R_true[None], T_true[None], 0.005).item() == 0
+    # Rows start-major: row 0 the true pose, row 1 the pose 2 cm off.
+    R = R_true.expand(2, 3, 3)
+    T = torch.stack([T_true, T_true + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64)])
+    residual = torch.tensor([0.004, 0.003], dtype=torch.float64)
+    by_residual = IcpRefinement(iterations=1, yaw_steps=1, yaw_step_deg=180.0)
+    by_share = IcpRefinement(iterations=1, yaw_steps=1, yaw_step_deg=180.0, inlier_distance=0.005)
+    both = dict(points=points.expand(2, -1, -1), mask=mask.expand(2, -1), model_points=model.expand(2, -1, -1))
+    assert by_residual.selection_key(**both, R=R, T=T, residual=residual).argmin() == 1
+    assert by_share.selection_key(**both, R=R, T=T, residual=residual).argmin() == 0
+    same = by_share.selection_key(**both, R=R, T=T_true.expand(2, 3), residual=residual)
+    assert same.argmin() == 1 and torch.isfinite(same).all()
+    with pytest.raises(ValueError, match="inlier_distance"):
+        IcpRefinement(iterations=5, inlier_distance=-0.001)

@@ -168,8 +168,8 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
                                                "rotation_green_weight": 0.8})
     assert set(TEST_TIME_CHOICES) == {"sphere_factor", "seg_threshold", "rotation_green_weight", "num_head_points",
                                       "icp_iterations", "icp_keep_fraction", "icp_yaw_steps", "icp_yaw_step_deg",
-                                      "icp_select_after", "icp_gate_start", "icp_gate_end", "icp_symmetric",
-                                      "centre"}
+                                      "icp_select_after", "icp_gate_start", "icp_gate_end", "icp_inlier_distance",
+                                      "icp_symmetric", "centre"}
     assert chosen.data["test_points"]["sphere_factor"] == 1.3
     assert contents.data["test_points"]["sphere_factor"] == recorded  # the original is left alone
     module = build_module(chosen)
@@ -192,9 +192,9 @@ def test_test_time_choices_replace_the_recorded_ones_in_a_copy(pose_ckpt):
     icp = build_module(with_test_time_choices(contents, {"icp_iterations": 10.0, "icp_keep_fraction": 0.9,
                                                          "icp_yaw_steps": 2.0, "icp_yaw_step_deg": 25.0,
                                                          "icp_select_after": 4, "icp_gate_start": 0.05,
-                                                         "icp_gate_end": 0.01}))
+                                                         "icp_gate_end": 0.01, "icp_inlier_distance": 0.006}))
     assert icp.refinement == IcpRefinement(iterations=10, keep_fraction=0.9, yaw_steps=2, yaw_step_deg=25.0,
-                                           select_after=4, gate_start=0.05, gate_end=0.01)
+                                           select_after=4, gate_start=0.05, gate_end=0.01, inlier_distance=0.006)
     assert not build_module(contents).refinement.enabled  # the paper's poses unless asked
     flag = build_module(with_test_time_choices(contents, {"icp_symmetric": 0.0}))  # a number from a command line
     assert flag.hparams.icp_symmetric is False

@@ -37,6 +37,8 @@ test_time:                  # the pose checkpoint's choices that change no weigh
   icp_select_after: null    # several starts: each runs this many steps, then only the best goes on (0: all run all)
   icp_gate_start: null      # pairs farther apart (metres) left out of ICP's first step, the gate shrinking to...
   icp_gate_end: null        # ...this at its last (icp_gate_start 0: no gate)
+  icp_inlier_distance: null # several starts: keep the one with the most object points this close (metres) to the
+                            # model (0: the smallest mean distance)
   icp_symmetric: null       # also refine the objects evaluated with ADD-S (any symmetry)
   centre: null              # the sphere cut's centre: sources tried in order, e.g. [box_median]
 device: cpu                 # where the networks run (cpu, cuda)

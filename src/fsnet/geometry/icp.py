@@ -5,8 +5,9 @@ estimate can be pulled onto the observed points: point-to-point ICP from the seg
 model's surface, batched over objects. Objects stand on a table, so the network's up (green) axis is reliable
 and its error is mostly a turn about it; :class:`IcpRefinement` therefore starts ICP from the estimate and from
 turns of it about its own y axis (``yaw_steps`` each way, ``yaw_step_deg`` apart) and keeps the start whose fit
-leaves the smallest mean distance. A distance gate that shrinks over the steps (``gate_start`` to ``gate_end``)
-keeps the background points a poor segmentation lets through out of the fit once the model is near them.
+leaves the smallest mean distance, or the most object points within ``inlier_distance`` of the model. A distance
+gate that shrinks over the steps (``gate_start`` to ``gate_end``) keeps the background points a poor segmentation
+lets through out of the fit once the model is near them.
 ``docs/design_decisions.md`` says why, ``docs/experiment_log.md`` what each setting measured.
 """
 
@@ -121,10 +122,27 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
     return R, T, residual
 
 
+def inlier_share(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor,
+                 T: torch.Tensor, distance: float, backend: str = "auto") -> torch.Tensor:
+    """The share of each object's observed points that lie within ``distance`` of its model placed at ``(R, T)``.
+
+    Args:
+        points, mask, model_points, R, T, backend: as :func:`icp`'s.
+        distance: metres.
+
+    Returns:
+        (B,) in [0, 1]; 0 for a row without object points.
+    """
+    placed = model_points @ R.transpose(1, 2) + T[:, None]
+    matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
+    near = mask & ((points - matched).norm(dim=-1) <= distance)
+    return near.sum(dim=1).to(points.dtype) / mask.sum(dim=1).clamp(min=1).to(points.dtype)
+
+
 @dataclass(frozen=True)
 class IcpRefinement:
     """ICP from the estimate and from turns of it about its own y (green) axis; the start whose fit ends with
-    the smallest residual wins (:func:`icp`).
+    the smallest residual (:func:`icp`), or with the largest :func:`inlier_share`, wins.
 
     Args:
         iterations: ICP steps per start (0: no refinement, FS-Net's poses as they are).
@@ -139,6 +157,10 @@ class IcpRefinement:
             shrinking geometrically from ``gate_start`` at the first step to ``gate_end`` at the last (metres;
             ``gate_start`` 0: no gate). Far background points then stop pulling the model once it is near the
             object, while the first steps can still move it by centimetres.
+        inlier_distance: with several starts keep the one whose fit leaves the largest share of the object
+            points within this distance of the model (metres; ties: the smaller residual), not the one with the
+            smallest mean distance (0). The mean lets a few far points, which a poor mask holds whatever the
+            pose, outweigh a better fit of the rest.
     """
 
     iterations: int = 0
@@ -148,6 +170,7 @@ class IcpRefinement:
     select_after: int = 0
     gate_start: float = 0.0
     gate_end: float = 0.01
+    inlier_distance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -158,6 +181,9 @@ class IcpRefinement:
         if self.gate_start < 0.0 or (self.gate_start > 0.0 and not self.gate_end > 0.0):
             raise ValueError(f"icp gates: expected gate_start 0 (off) or > 0 with gate_end > 0 (metres), got "
                              f"{self.gate_start} and {self.gate_end}")
+        if self.inlier_distance < 0.0:
+            raise ValueError(f"icp inlier_distance: expected metres >= 0 (0: the smallest residual), got "
+                             f"{self.inlier_distance}")
         if self.yaw_steps < 0:
             raise ValueError(f"icp yaw_steps: expected a count >= 0, got {self.yaw_steps}")
         if self.yaw_steps and not 0.0 < self.yaw_steps * self.yaw_step_deg <= 180.0:
@@ -174,6 +200,18 @@ class IcpRefinement:
             return None
         ratio = self.gate_end / self.gate_start
         return [self.gate_start * ratio ** (i / max(self.iterations - 1, 1)) for i in range(self.iterations)]
+
+    def selection_key(self, points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor,
+                      T: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+        """(K * B,) what each object's fitted starts are ranked by, the smallest winning: the residual; with
+        ``inlier_distance`` the residual of the starts with the object's largest inlier share and inf for the
+        others. Rows start-major as in :meth:`__call__`; arguments as :func:`icp`'s, ``residual`` its output."""
+        if self.inlier_distance == 0.0:
+            return residual
+        share = inlier_share(points, mask, model_points, R, T, self.inlier_distance)
+        b = len(points) // len(self.starts())
+        best_share = share.view(-1, b).max(dim=0).values.repeat(len(self.starts()))
+        return torch.where(share == best_share, residual, torch.full_like(residual, float("inf")))
 
     def starts(self) -> tuple[float, ...]:
         """The turns about y (radians) ICP starts from."""
@@ -200,7 +238,9 @@ class IcpRefinement:
         gates = self.gates()
         R_k, T_k, residual = icp(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), turned,
                                  T.repeat(k, 1), first, self.keep_fraction, None if gates is None else gates[:first])
-        best = residual.view(k, b).argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
+        best = self.selection_key(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), R_k, T_k,
+                                residual).view(k, b)
+        best = best.argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
         best_R, best_T = R_k[best], T_k[best]
         if first < self.iterations:
             best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,

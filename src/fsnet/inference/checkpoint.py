@@ -71,6 +71,7 @@ TEST_TIME_CHOICES: dict[str, tuple[str, str, type]] = {
     "icp_select_after": ("model", "icp_select_after", int),
     "icp_gate_start": ("model", "icp_gate_start", float),
     "icp_gate_end": ("model", "icp_gate_end", float),
+    "icp_inlier_distance": ("model", "icp_inlier_distance", float),
     "icp_symmetric": ("model", "icp_symmetric", bool),
     "centre": ("data", "test_points.centre", tuple),
 }

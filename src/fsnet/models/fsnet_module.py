@@ -38,8 +38,8 @@ class FSNetModule(PoseModule):
         icp_iterations: refine every evaluated pose by this many ICP steps against the object's model (0: FS-Net's
             poses as they are; instance-level data only, whose DataModule has ``model_surfaces``); with
             ``icp_keep_fraction``, ``icp_yaw_steps``, ``icp_yaw_step_deg``, ``icp_select_after``,
-            ``icp_gate_start`` and ``icp_gate_end`` (:class:`fsnet.geometry.icp.IcpRefinement`) and
-            ``icp_model_points`` points per model surface;
+            ``icp_gate_start``, ``icp_gate_end``, ``icp_inlier_distance``
+            (:class:`fsnet.geometry.icp.IcpRefinement`) and ``icp_model_points`` points per model surface;
             ``icp_symmetric`` False leaves the poses of the classes evaluated with ADD-S (any symmetry) as the
             network gives them. Test-time choices: no weight depends on them.
         heads_on_gt_mask: in training, the rotation and residual heads see the ground-truth object points
@@ -60,11 +60,12 @@ class FSNetModule(PoseModule):
                  shape_ckpt: str | None = None, residual_ckpt: str | None = None, icp_iterations: int = 0,
                  icp_keep_fraction: float = 1.0, icp_yaw_steps: int = 0, icp_yaw_step_deg: float = 30.0,
                  icp_select_after: int = 0, icp_gate_start: float = 0.0, icp_gate_end: float = 0.01,
-                 icp_symmetric: bool = True, icp_model_points: int = 2000) -> None:
+                 icp_inlier_distance: float = 0.0, icp_symmetric: bool = True, icp_model_points: int = 2000) -> None:
         super().__init__(optimizer, scheduler)
         check_green_weight(rotation_green_weight)
         self.refinement = IcpRefinement(icp_iterations, icp_keep_fraction, icp_yaw_steps, icp_yaw_step_deg,
-                                        icp_select_after, icp_gate_start, icp_gate_end)
+                                        icp_select_after, icp_gate_start, icp_gate_end,
+                                        icp_inlier_distance)
         if icp_model_points < 1:
             raise ValueError(f"icp_model_points: expected a count >= 1, got {icp_model_points}")
         self.model_surfaces: torch.Tensor | None = None

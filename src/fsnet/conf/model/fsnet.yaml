@@ -16,6 +16,8 @@ icp_yaw_step_deg: 30.0      # the angle between those starts
 icp_select_after: 0         # several starts: each runs this many steps, then only the best goes on (0: all run all)
 icp_gate_start: 0.0         # pairs farther apart (metres) left out of ICP's first step (0: no gate), the gate
 icp_gate_end: 0.01          # shrinking geometrically to this at its last step
+icp_inlier_distance: 0.0    # several starts: keep the one with the most object points this close (metres) to the
+                            # model (0: the one with the smallest mean distance)
 icp_symmetric: true         # also refine the objects evaluated with ADD-S (any symmetry)
 icp_model_points: 2000      # points per model surface ICP fits
 
