@@ -236,11 +236,12 @@ class IcpRefinement:
         angles = torch.tensor(starts, dtype=R.dtype, device=R.device).repeat_interleave(b)
         turned = axis_angle_to_matrix(R[:, :, 1].repeat(k, 1), angles) @ R.repeat(k, 1, 1)
         gates = self.gates()
-        R_k, T_k, residual = icp(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), turned,
-                                 T.repeat(k, 1), first, self.keep_fraction, None if gates is None else gates[:first])
-        best = self.selection_key(points.repeat(k, 1, 1), mask.repeat(k, 1), model_points.repeat(k, 1, 1), R_k, T_k,
-                                residual).view(k, b)
-        best = best.argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
+        every = {"points": points.repeat(k, 1, 1), "mask": mask.repeat(k, 1),
+                 "model_points": model_points.repeat(k, 1, 1)}
+        R_k, T_k, residual = icp(**every, R=turned, T=T.repeat(k, 1), iterations=first,
+                                 keep_fraction=self.keep_fraction, gates=None if gates is None else gates[:first])
+        key = self.selection_key(**every, R=R_k, T=T_k, residual=residual).view(k, b)
+        best = key.argmin(dim=0) * b + torch.arange(b, device=R.device)  # ties: the earlier start
         best_R, best_T = R_k[best], T_k[best]
         if first < self.iterations:
             best_R, best_T, _ = icp(points, mask, model_points, best_R, best_T, self.iterations - first,
