@@ -27,9 +27,9 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> tuple[
     return statistics.median(times), min(times)
 
 
-def matmul_rate(size: int = 2048, repeats: int = 5) -> float:
-    """fp32 GEMM rate in GFLOP/s (median over repeats) at the current thread count."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
+def matmul_rate(size: int = 2048, repeats: int = 5, dtype: torch.dtype = torch.float32) -> float:
+    """GEMM rate in GFLOP/s (median over repeats) at the current thread count, of ``dtype`` matrices."""
+    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
     return 2 * size**3 / time_call(lambda: a @ b, repeats, warmup=2)[0] / 1e9
 
 
