@@ -226,3 +226,16 @@ def test_pose_error_breakdown_takes_the_test_time_choices(linemod_ckpt, tiny_bop
     assert all(0 <= c[2] <= c[1] for c in counts)
     with pytest.raises(SystemExit, match="data comes from the overrides"):
         breakdown.main([*overrides, "--test-time", "sphere_factor=1.2"])
+
+
+def test_the_linemod_icp_preset_sets_validations_choices_and_a_later_override_wins(linemod_ckpt):
+    from fsnet.inference.checkpoint import build_module, load_checkpoint, with_test_time_choices
+    from fsnet.geometry.icp import IcpRefinement
+
+    cfg = eval_config(f"pose_ckpt={linemod_ckpt}", "+test_time=linemod_icp", "test_time.icp_iterations=50")
+    chosen = {k: v for k, v in dict(cfg.test_time).items() if v is not None}
+    contents = with_test_time_choices(load_checkpoint(linemod_ckpt, "pose"), chosen)
+    module = build_module(contents)
+    assert module.refinement == IcpRefinement(iterations=50, keep_fraction=1.0, yaw_steps=6, yaw_step_deg=30.0,
+                                              gate_start=0.03, gate_end=0.01, inlier_distance=0.006)
+    assert module.hparams.icp_symmetric is False and list(contents.data["test_points"]["centre"]) == ["box_median"]
