@@ -229,8 +229,8 @@ def test_pose_error_breakdown_takes_the_test_time_choices(linemod_ckpt, tiny_bop
 
 
 def test_the_linemod_icp_preset_sets_validations_choices_and_a_later_override_wins(linemod_ckpt):
-    from fsnet.inference.checkpoint import build_module, load_checkpoint, with_test_time_choices
     from fsnet.geometry.icp import IcpRefinement
+    from fsnet.inference.checkpoint import build_module, load_checkpoint, with_test_time_choices
 
     cfg = eval_config(f"pose_ckpt={linemod_ckpt}", "+test_time=linemod_icp", "test_time.icp_iterations=50")
     chosen = {k: v for k, v in dict(cfg.test_time).items() if v is not None}

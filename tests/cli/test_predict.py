@@ -56,6 +56,28 @@ def test_test_time_choices_reach_the_estimator(frames, args, tmp_path, monkeypat
     assert given == [{"rotation_green_weight": 0.75, "sphere_factor": 1.2}]
 
 
+def test_a_preset_of_test_time_choices_reaches_the_estimator_and_later_items_win(frames, args, monkeypatch):
+    import fsnet.inference.pose_estimator as pose_estimator
+    from fsnet.inference.checkpoint import test_time_preset
+
+    class Reached(Exception):
+        pass
+
+    def record(cls, *a, **k):
+        given.append(k.get("test_time"))
+        raise Reached  # ICP would need the object models; the choices are what is checked
+
+    given = []
+    monkeypatch.setattr(pose_estimator.PoseEstimator, "from_checkpoints", classmethod(record))
+    frame = frames[0]
+    argv = [str(frame.color_path), str(frame.depth_path), *args, "--test-time", "linemod_icp", "icp_iterations=50"]
+    with pytest.raises(Reached):
+        main(argv)
+    preset = test_time_preset("linemod_icp")
+    assert preset["icp_inlier_distance"] == 0.006 and preset["centre"] == ("box_median",)
+    assert given == [{**preset, "icp_iterations": 50.0}]
+
+
 def test_icp_refinement_without_object_models_is_refused_in_one_line(frames, args, tmp_path, capsys, monkeypatch):
     import fsnet.inference.pose_estimator as pose_estimator
 

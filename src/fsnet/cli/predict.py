@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--test-time", nargs="+", default=[], metavar="NAME=VALUE",
                         help="replace the pose checkpoint's test-time choices (the names of "
                              "fsnet.inference.checkpoint.TEST_TIME_CHOICES, as fsnet-eval test_time.*), "
-                             "e.g. rotation_green_weight=0.75")
+                             "e.g. rotation_green_weight=0.75, or a set of them from conf/test_time "
+                             "(linemod_icp; later items win)")
     return parser
 
 

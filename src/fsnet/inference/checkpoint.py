@@ -284,16 +284,40 @@ def parse_names(text: str) -> tuple[str, ...]:
     return names
 
 
+def test_time_presets() -> list[str]:
+    """The names of the sets of test-time choices in ``conf/test_time/`` (fsnet-eval's ``+test_time=NAME``)."""
+    from fsnet.utils.config import CONFIG_DIR
+
+    return sorted(p.stem for p in (CONFIG_DIR / "test_time").glob("*.yaml"))
+
+
+def test_time_preset(name: str) -> dict[str, Any]:
+    """The test-time choices of ``conf/test_time/<name>.yaml`` as a mapping for :func:`with_test_time_choices`
+    (lists as tuples). KeyError for a name that is not there."""
+    from omegaconf import OmegaConf
+
+    from fsnet.utils.config import CONFIG_DIR
+
+    if name not in test_time_presets():
+        raise KeyError(name)
+    values = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "test_time" / f"{name}.yaml"))
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+
+
 def parse_test_time_choices(items: Sequence[str], option: str = "test-time choices") -> dict[str, Any]:
     """``NAME=VALUE`` items (a command line's; a number, true / false for a flag, ``a,b`` for a list of names)
-    as a mapping for :func:`with_test_time_choices`, which checks the names and the whole numbers.
+    and names of :func:`test_time_presets` as a mapping for :func:`with_test_time_choices`, which checks the
+    names and the whole numbers. Later items win over earlier ones: ``linemod_icp icp_iterations=50``.
 
     Raises:
-        ValueError: an item that is not ``NAME=VALUE`` (the message starts with ``option``).
+        ValueError: an item that is neither ``NAME=VALUE`` nor a preset (the message starts with ``option``).
     """
     choices: dict[str, Any] = {}
     for item in items:
         name, sep, value = item.partition("=")
+        if not sep and item in test_time_presets():
+            choices.update(test_time_preset(item))
+            continue
         kind = TEST_TIME_CHOICES.get(name, ("", "", float))[2]
         try:
             if not sep:
@@ -303,8 +327,8 @@ def parse_test_time_choices(items: Sequence[str], option: str = "test-time choic
             else:
                 choices[name] = float(parse_flag(value)) if value.lower() in FLAG_WORDS else float(value)
         except ValueError:
-            raise ValueError(f"{option}: expected NAME=NUMBER (or NAME=true/false, NAME=a,b for a list), "
-                             f"got {item!r}") from None
+            raise ValueError(f"{option}: expected NAME=NUMBER (or NAME=true/false, NAME=a,b for a list, or one of "
+                             f"the presets {test_time_presets()}), got {item!r}") from None
     return choices
 
 
