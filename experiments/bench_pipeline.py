@@ -17,6 +17,10 @@ Usage::
     python experiments/bench_pipeline.py                       # 12 frames, both widths, 2 threads
     python experiments/bench_pipeline.py --frames 24 --widths fsnet --repeats 2
     python experiments/bench_pipeline.py --device cuda          # the networks on a GPU (points stay on the CPU)
+    python experiments/bench_pipeline.py --precisions float32 bfloat16   # the networks in each, one run
+
+With several ``--precisions`` each width runs in each format in turn (the estimator's ``precision``; the networks
+alone at the same one), so the formats' frame rates compare within one run.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from fsnet.data.components.nocs_objects import NocsObjectDataset  # noqa: E402
 from fsnet.data.components.points import PointConfig  # noqa: E402
 from fsnet.inference.frame_poses import STAGES  # noqa: E402
 from fsnet.inference.pose_estimator import PoseEstimator  # noqa: E402
+from fsnet.inference.precision import PRECISIONS, network_precision  # noqa: E402
 from fsnet.synth.generate import generate_dataset  # noqa: E402
 from fsnet.utils.allocator import retain_freed_memory  # noqa: E402
 from fsnet.utils.config import compose_app_config, compose_config  # noqa: E402
@@ -63,7 +68,8 @@ def make_frames(root: Path, frames: int) -> NocsObjectDataset:
     return NocsObjectDataset(root, "test", points=points)
 
 
-def build_estimator(width: str, points: PointConfig, device: torch.device) -> PoseEstimator:
+def build_estimator(width: str, points: PointConfig, device: torch.device,
+                    precision: str = "float32") -> PoseEstimator:
     """Randomly initialised networks of the given shape-network width and YOLOv3-tiny, in an estimator."""
     cfg = compose_config("train", [f"model={width}"])
     GlobalHydra.instance().clear()
@@ -74,7 +80,7 @@ def build_estimator(width: str, points: PointConfig, device: torch.device) -> Po
     detector.net.set_anchors(torch.tensor(TINY_ANCHORS) * (DETECTOR_INPUT[1] / 416))
     detector.net.init_output_biases(DETECTOR_INPUT)
     return PoseEstimator(pose, points, detector=detector, detector_image_size=DETECTOR_INPUT, device=device,
-                         fuse=True)
+                         fuse=True, precision=precision)
 
 
 def run_frame(estimator: PoseEstimator, dataset: NocsObjectDataset, f: int, image: np.ndarray,
@@ -100,11 +106,13 @@ def networks_alone(estimator: PoseEstimator, image: np.ndarray, objects: int, n_
     with torch.inference_mode():
         estimator.synchronize()
         t0 = time.perf_counter()
-        estimator.detector.net(tensor[None])
+        with network_precision(estimator.precision, device):
+            estimator.detector.net(tensor[None])
         estimator.synchronize()
         t1 = time.perf_counter()
         if objects:
-            estimator.pose_model.net(points, category)
+            with network_precision(estimator.precision, device):
+                estimator.pose_model.net(points, category)
         estimator.synchronize()
         t2 = time.perf_counter()
     return 1000 * (t1 - t0), 1000 * (t2 - t1)
@@ -118,6 +126,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--widths", nargs="+", default=list(WIDTHS), choices=WIDTHS)
     parser.add_argument("--device", type=torch.device, default=torch.device("cpu"),
                         help="where the networks run (cpu, cuda); the point extraction stays on the CPU")
+    parser.add_argument("--precisions", nargs="+", default=["float32"], choices=list(PRECISIONS),
+                        help="the networks' number formats, each measured in turn")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -126,8 +136,8 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dataset = make_frames(Path(tmp) / "data", args.frames)
         frames = [(f, frame.load_color(), frame.load_depth()) for f, frame in enumerate(dataset.frames)]
-        for width in args.widths:
-            estimator = build_estimator(width, dataset.cfg, args.device)
+        for width, precision in ((w, p) for w in args.widths for p in args.precisions):
+            estimator = build_estimator(width, dataset.cfg, args.device, precision)
             generator = torch.Generator().manual_seed(0)
             for f, image, depth in frames[:2]:  # warm-up: kernel loading, allocator, first-call costs
                 run_frame(estimator, dataset, f, image, depth)
@@ -145,7 +155,8 @@ def main(argv: list[str] | None = None) -> None:
             det_ms, shape_ms = (np.asarray(v) for v in zip(*nets, strict=True))
             total = np.asarray(stages["total"])
             ratio = total.sum() / (det_ms.sum() + shape_ms.sum())
-            print(f"\n{width} + yolov3_tiny ({DETECTOR_INPUT[0]}x{DETECTOR_INPUT[1]}), {len(total)} frames of 640x480, "
+            name = width if args.precisions == ["float32"] else f"{width} ({precision})"
+            print(f"\n{name} + yolov3_tiny ({DETECTOR_INPUT[0]}x{DETECTOR_INPUT[1]}), {len(total)} frames of 640x480, "
                   f"{np.mean(objects):.1f} objects per frame, {args.threads} threads, networks on {args.device}")
             for s in (*STAGES, "total"):
                 v = stages[s]
@@ -153,10 +164,10 @@ def main(argv: list[str] | None = None) -> None:
                       f"p90 {np.percentile(v, 90):7.1f} ms")
             print(f"  networks alone: detector forward {det_ms.mean():.1f} ms, shape network forward "
                   f"{shape_ms.mean():.1f} ms (batch of the frame's objects)")
-            summary.append((width, 1000.0 / total.mean(), ratio))
+            summary.append((name, 1000.0 / total.mean(), ratio))
     print()
-    for width, fps, ratio in summary:
-        print(f"{width}: {fps:.2f} frames/s end to end; pipeline / networks alone = {ratio:.3f}x")
+    for name, fps, ratio in summary:
+        print(f"{name}: {fps:.2f} frames/s end to end; pipeline / networks alone = {ratio:.3f}x")
 
 
 if __name__ == "__main__":

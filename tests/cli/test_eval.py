@@ -55,6 +55,7 @@ def test_eval_writes_every_output_and_scoring_its_results_gives_its_metrics(gt_e
     assert set(timing["stages_ms"]) == {*STAGES, "total"} and timing["frames"] == len(frames)
     assert set(timing["stages_ms"]["network"]) == {"mean", "median", "p90"} and timing["frames_per_second"] > 0
     assert timing["batch_policy"].startswith("one batch per frame") and timing["device"] == "cpu"
+    assert timing["precision"] == "float32"
     assert timing["stages_ms"]["detect"]["mean"] == 0.0  # ground-truth boxes
     assert score_main([str(out / "results"), "--out", str(tmp_path / "scored.json")]) == 0
     assert json.loads((tmp_path / "scored.json").read_text()) == metrics

@@ -178,3 +178,10 @@ def test_input_errors_are_one_line_naming_the_file(case, frames, args, pose_ckpt
     err = capsys.readouterr().err
     assert err.startswith("fsnet-predict: error: ") and expected in err and "Traceback" not in err, err
     assert not (tmp_path / "out" / "poses.json").exists()
+
+
+def test_an_unknown_precision_is_refused_in_one_line(frames, args, capsys):
+    frame = frames[0]
+    assert main([str(frame.color_path), str(frame.depth_path), *args, "--precision", "float16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "precision: expected one of ['float32', 'bfloat16'], got 'float16'" in err and len(err.splitlines()) == 1

@@ -72,6 +72,26 @@ def test_given_boxes_go_through_the_network_as_one_batch(estimator, test_set, mo
     assert len(document["objects"]) == len(boxes) and len(document["objects"][0]["pose"]) == 4
 
 
+def test_bfloat16_networks_give_nearly_the_float32_poses(pose_ckpt, detector_ckpt, test_set, monkeypatch):
+    """The networks under bfloat16 autocast (the native kernels widen their inputs): the same objects, poses a
+    little off (proof that the reduced format ran), and the detector's boxes decoded in float32."""
+    color, depth, camera, boxes = frame_inputs(test_set)
+    exact = PoseEstimator.from_checkpoints(pose_ckpt).estimate(color, depth, camera, boxes=boxes)
+    fast = PoseEstimator.from_checkpoints(pose_ckpt, detector_ckpt, precision="bfloat16")
+    frame = fast.estimate(color, depth, camera, boxes=boxes)
+    assert len(frame.objects) == len(exact.objects) == len(boxes)
+    shift = max(float(np.abs(a.t - b.t).max()) for a, b in zip(frame.objects, exact.objects, strict=True))
+    assert 0 < shift < 0.01  # metres
+    decoded = []
+    predict = fast.detector.predict_frames
+    monkeypatch.setattr(fast.detector, "predict_frames", lambda batch, outputs, **k: decoded.extend(
+        o.dtype for o in outputs) or predict(batch, outputs, **k))
+    fast.detect(color)
+    assert decoded and set(decoded) == {torch.float32}
+    with pytest.raises(ValueError, match=r"precision: expected one of \['float32', 'bfloat16'\]"):
+        PoseEstimator.from_checkpoints(pose_ckpt, precision="float16")
+
+
 def test_float_depth_in_metres_gives_the_same_poses(estimator, test_set):
     color, depth, camera, boxes = frame_inputs(test_set)
     mm = estimator.estimate(color, depth, camera, boxes=boxes)

@@ -106,6 +106,26 @@ def test_gradients_reach_all_parameters(tiny_model, kw):
     assert dead == []
 
 
+@pytest.mark.parametrize("rot_coords", [False, True])
+def test_the_deployed_network_runs_under_bfloat16_autocast_near_its_float32_outputs(tiny_model, rot_coords):
+    """Inference in bfloat16 (fsnet.inference.precision): the deployment form's fused gathers and the extra
+    coordinate terms of the rotation heads accept the autocast products; the outputs move by the format's
+    precision, no more."""
+    from fsnet.inference.precision import network_precision, widened
+
+    model = tiny_model(rot_coords=rot_coords).float().eval().fused_for_inference()
+    pts, cat, _ = _inputs(seed=5)
+    pts = pts.float()
+    with torch.inference_mode():
+        exact = model(pts, cat)
+        with network_precision("bfloat16", pts.device):
+            fast = widened(model(pts, cat))
+    for key in ("green", "red", "translation", "size_residual"):
+        assert fast[key].dtype == torch.float32
+        difference = (fast[key] - exact[key]).abs().max()
+        assert 0 < difference < 0.05, key
+
+
 def test_training_step_gradients_finite_and_present(tiny_model):
     model = tiny_model().train()
     pts, cat, mask = _inputs(seed=3)

@@ -197,3 +197,16 @@ def test_the_default_chunk_is_cache_sized_on_the_cpu_and_memory_sized_elsewhere(
         support_max(d, kernel, nbr, s, backend="torch")
     support_max(d, kernel, nbr, s, backend="torch", chunk_elems=99)  # an explicit size wins
     assert chosen == [DEFAULT_CHUNK_ELEMS, ACCELERATOR_CHUNK_ELEMS, 99]
+
+
+def test_reduced_precision_features_are_widened_and_take_the_native_kernel():
+    """Under bfloat16 autocast the support features arrive as bfloat16; the neighbour max runs in float32 on the
+    native kernel (backend 'native' would refuse anything it cannot run) and equals it on the widened input."""
+    nbr, d, g = _graph(2, 30, 5, seed=3)
+    s, c = 2, 4
+    kernel = torch.nn.functional.normalize(torch.randn(3, s * c, generator=g), dim=0)
+    feats = torch.randn(2, 30, s * c, generator=g).bfloat16()
+    centre = torch.randn(2, 30, c, generator=g).bfloat16()
+    out = support_max(d, kernel, nbr, s, feats, backend="native", centre=centre)
+    expected = support_max(d, kernel, nbr, s, feats.float(), backend="native", centre=centre.float())
+    assert out.dtype == torch.float32 and torch.equal(out, expected)

@@ -78,7 +78,7 @@ def evaluate(cfg: DictConfig):
     models = cfg.data.root if evaluation.HAS_OBJECT_MODELS else None
     estimator = PoseEstimator.from_checkpoints(cfg.pose_ckpt, cfg.detector_ckpt if boxes == "detector" else None,
                                                device=cfg.device, fuse=cfg.fuse, test_time=test_time,
-                                               object_models=models)
+                                               object_models=models, precision=cfg.precision)
     result = evaluation.evaluate_config(cfg, estimator)
     fps = result.timing["frames_per_second"]
     print("\n" + result.text)

@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="metres per depth unit (default: 0.001 for 16-bit depth, 1 for float depth)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (poses.json, overlays)")
     parser.add_argument("--device", default="cpu", help="where the networks run (cpu, cuda)")
+    parser.add_argument("--precision", default="float32",
+                        help="the shape network's number format: float32 or bfloat16 (faster on CPUs with "
+                             "AVX512-BF16; fsnet.inference.precision)")
     parser.add_argument("--object-models", type=Path, metavar="BOP_ROOT",
                         help="a BOP folder whose models/ holds the objects: what --test-time icp_iterations=N "
                              "refines the poses against (instance-level checkpoints)")
@@ -166,7 +169,7 @@ def predict(args: argparse.Namespace) -> int:
     test_time = parse_test_time(args.test_time)
     retain_freed_memory()  # as fsnet-train: large tensors stop page-faulting (fsnet.utils.allocator)
     estimator = PoseEstimator.from_checkpoints(args.pose, args.detector, device=args.device, test_time=test_time,
-                                               object_models=args.object_models)
+                                               object_models=args.object_models, precision=args.precision)
     camera = resolve_camera(args, estimator.camera)
     K = camera.matrix().numpy()
     frames = []

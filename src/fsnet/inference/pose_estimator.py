@@ -39,6 +39,7 @@ from fsnet.geometry.camera import Camera
 from fsnet.geometry.checks import check_intrinsics
 from fsnet.inference.checkpoint import CheckpointError, build_module, load_checkpoint, with_test_time_choices
 from fsnet.inference.frame_poses import STAGES, FramePoses, ObjectPose
+from fsnet.inference.precision import check_precision, network_precision, widened
 
 BATCH_POLICY = "one batch per frame: every object of a frame through the shape network at once"
 
@@ -144,11 +145,15 @@ class PoseEstimator:
         intrinsics: the camera the checkpoint records (``{fx, fy, cx, cy}``), used when ``estimate`` gets none.
         device: where the networks run (``cpu``, ``cuda``, ...); point extraction always runs on the CPU.
         fuse: run the networks' ``fused_for_inference()`` copies.
+        precision: the networks' number format (:data:`fsnet.inference.precision.PRECISIONS`: ``float32``,
+            ``bfloat16``, faster on CPUs with AVX512-BF16); the point extraction, the detector's decoding and
+            NMS and the post-processing stay float32.
     """
 
     def __init__(self, pose_model: Any, points: PointConfig, seed: int = 0, detector: Any = None,
                  detector_image_size: Sequence[int] | None = None, intrinsics: Mapping[str, float] | None = None,
-                 device: str | torch.device = "cpu", fuse: bool = True) -> None:
+                 device: str | torch.device = "cpu", fuse: bool = True, precision: str = "float32") -> None:
+        self.precision = check_precision(precision)
         self.device = torch.device(device)
         self.points = PointConfig.from_mapping(points)
         self.seed = int(seed)
@@ -181,7 +186,7 @@ class PoseEstimator:
     def from_checkpoints(cls, pose: str | Path, detector: str | Path | None = None,
                          device: str | torch.device = "cpu", fuse: bool = True,
                          test_time: Mapping[str, Any] | None = None,
-                         object_models: str | Path | None = None) -> PoseEstimator:
+                         object_models: str | Path | None = None, precision: str = "float32") -> PoseEstimator:
         """An estimator from self-describing checkpoints (:mod:`fsnet.inference.checkpoint`): no config needed.
 
         Args:
@@ -191,6 +196,7 @@ class PoseEstimator:
             object_models: a BOP folder whose ``models/`` holds the checkpoint's objects: the models the ICP
                 refinement fits (``icp_iterations`` > 0; instance-level checkpoints only). Read only when the
                 refinement is on.
+            precision: the shape network's number format (see the class).
 
         Raises:
             CheckpointError: a checkpoint is unusable (the message names the file and the problem).
@@ -218,7 +224,7 @@ class PoseEstimator:
             pose_module.set_model_surfaces(source, "give object_models, a BOP folder whose models/ holds the "
                                                    "checkpoint's objects, or icp_iterations 0")
         return cls(pose_module, points, pose_ckpt.data.get("seed", 0), detector_module, image_size,
-                   pose_ckpt.data.get("intrinsics"), device, fuse)
+                   pose_ckpt.data.get("intrinsics"), device, fuse, precision)
 
     # ---------------------------------------------------------------------------------------- stages
     def synchronize(self) -> None:
@@ -240,7 +246,12 @@ class PoseEstimator:
         batch = {"images": image[None].to(self.device), "affine": torch.from_numpy(affine[None].astype(np.float32)),
                  "orig_size": torch.tensor([[h, w]]), "frame": [frame]}
         with torch.inference_mode():
-            preds = self.detector.predict_frames(batch, min_score=self.detector.hparams.detections_min_score)
+            with network_precision(self.precision, self.device):
+                outputs = self.detector(batch["images"])
+            # Decoding and NMS in float32: boxes in bfloat16 would be a pixel or two off.
+            outputs = [o.float() for o in outputs]
+            preds = self.detector.predict_frames(batch, outputs,
+                                                 min_score=self.detector.hparams.detections_min_score)
             detections = self.detector.handover(batch, preds)
         return [ObjectQuery(d.box, d.class_id, d.score, d.centre) for d in detections]
 
@@ -309,7 +320,9 @@ class PoseEstimator:
             if kept:
                 t0 = time.perf_counter()
                 inputs = {k: batch[k].to(self.device) for k in ("points", "category", "mean_size")}
-                outputs = self.pose_model(inputs)
+                with network_precision(self.precision, self.device):
+                    outputs = self.pose_model(inputs)
+                outputs = widened(outputs)
                 self.synchronize()
                 t1 = time.perf_counter()
                 timings["network"] = 1000 * (t1 - t0)

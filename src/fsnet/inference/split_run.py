@@ -156,6 +156,7 @@ def timing_document(estimator: PoseEstimator, times: StageTimes, boxes: str) -> 
         "torch_threads": torch.get_num_threads(),
         "batch_policy": BATCH_POLICY,
         "fused": estimator.fused,
+        "precision": estimator.precision,
         "note": "total = detect + points + network + post, from the decoded images to the poses; reading and "
                 "decoding the PNGs (read_ms) is not part of it",
     }

@@ -36,6 +36,11 @@ the paper-width network's forward on 5 objects of 1028 points takes 7 chunks in 
 few launches)."""
 
 
+def _as_float32_if_reduced(x: Tensor) -> Tensor:
+    """``x`` as float32 if it is of a reduced-precision type (bfloat16, float16), else as it is."""
+    return x.float() if x.dtype in (torch.bfloat16, torch.float16) else x
+
+
 def chunk_elements(device: torch.device) -> int:
     """The default chunk size of :func:`support_max` on ``device``."""
     return DEFAULT_CHUNK_ELEMS if device.type == "cpu" else ACCELERATOR_CHUNK_ELEMS
@@ -242,6 +247,8 @@ def support_max(
         raise ValueError(f"support_max: expected neighbors {(b, n, k)}, got {tuple(neighbors.shape)}")
     feats = None
     if support_features is not None:
+        # Under bfloat16 autocast the features come from a reduced-precision matmul; the max runs in float32.
+        support_features = _as_float32_if_reduced(support_features)
         if support_features.shape != (b, n, sc):
             raise ValueError(
                 f"support_max: expected support_features {(b, n, sc)}, got {tuple(support_features.shape)}"
@@ -253,7 +260,7 @@ def support_max(
         )
     flat_nbr = flat_index(neighbors, n).reshape(b * n, k)
     dirs = directions.detach().reshape(b * n, k, 3)
-    flat_centre = None if centre is None else centre.reshape(b * n, -1)
+    flat_centre = None if centre is None else _as_float32_if_reduced(centre).reshape(b * n, -1)
     if use_native(backend, dirs, kernel, feats, flat_centre):
         # The kernel works on one column block of an object at a time, which stays in cache whatever the
         # point order, so ``order`` is not needed.

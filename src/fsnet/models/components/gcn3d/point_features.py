@@ -239,8 +239,14 @@ class PointFeatures:
         elif not plan.tabled and bias is not None:
             out = bias.repeat_interleave(plan.rows, dim=0)
         for rows, w_t in direct_terms:
-            out = rows @ w_t if out is None else out.addmm_(rows, w_t)
+            if out is None:
+                out = rows @ w_t
+            elif out.dtype == rows.dtype:
+                out.addmm_(rows, w_t)
+            else:  # out is a bfloat16 autocast product: in-place addmm_ is not autocast, the copy is
+                out = torch.addmm(out, rows, w_t)
         if fused:  # the matmuls wrote out; the gathered rows and the ReLU in one pass over it
+            out = out.to(table.dtype)  # a bfloat16 autocast matmul's output: the kernel adds in float32
             gather_sum_(out, table, torch.stack(cols, dim=1), relu)
         elif relu:
             out = F.relu(out, inplace=not needs_grad)
