@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, type=Path, help="output folder (poses.json, overlays)")
     parser.add_argument("--device", default="cpu", help="where the networks run (cpu, cuda)")
     parser.add_argument("--precision", default="float32",
-                        help="the shape network's number format: float32 or bfloat16 (faster on CPUs with "
+                        help="the networks' number format: float32 or bfloat16 (faster on CPUs with "
                              "AVX512-BF16; fsnet.inference.precision)")
     parser.add_argument("--object-models", type=Path, metavar="BOP_ROOT",
                         help="a BOP folder whose models/ holds the objects: what --test-time icp_iterations=N "

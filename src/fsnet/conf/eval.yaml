@@ -43,7 +43,7 @@ test_time:                  # the pose checkpoint's choices that change no weigh
   centre: null              # the sphere cut's centre: sources tried in order, e.g. [box_median]
 device: cpu                 # where the networks run (cpu, cuda)
 fuse: true                  # the networks' fused_for_inference() copies (BatchNorm folded; same outputs)
-precision: float32          # the shape network's number format: float32 | bfloat16 (faster where the CPU has
+precision: float32          # the networks' number format: float32 | bfloat16 (faster where the CPU has
                             # AVX512-BF16; results move slightly, docs/inference.md)
 threads: null               # torch CPU threads (null: torch's default)
 retain_freed_memory: true   # glibc malloc keeps freed memory: large tensors stop page-faulting (fsnet.utils.allocator)

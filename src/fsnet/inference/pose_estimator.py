@@ -196,7 +196,7 @@ class PoseEstimator:
             object_models: a BOP folder whose ``models/`` holds the checkpoint's objects: the models the ICP
                 refinement fits (``icp_iterations`` > 0; instance-level checkpoints only). Read only when the
                 refinement is on.
-            precision: the shape network's number format (see the class).
+            precision: the networks' number format (see the class).
 
         Raises:
             CheckpointError: a checkpoint is unusable (the message names the file and the problem).
