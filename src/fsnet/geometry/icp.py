@@ -72,6 +72,21 @@ def object_points_first(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch
     return points.gather(1, order[..., None].expand(-1, -1, 3)), mask.gather(1, order)
 
 
+def nearest_on_model(points: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
+                     backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    """For every observed point the nearest point of its object's model placed at ``(R, T)``, and their distance.
+
+    Args: as :func:`icp`'s.
+
+    Returns:
+        ``(matched (B, N, 3), distance (B, N))``, camera frame, metres.
+    """
+    placed = model_points @ R.transpose(1, 2) + T[:, None]
+    # The compiled nearest-point kernel where it runs: no (B, N, S) distance matrix.
+    matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
+    return matched, (points - matched).norm(dim=-1)
+
+
 def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R: torch.Tensor, T: torch.Tensor,
         iterations: int, keep_fraction: float = 1.0, gates: Sequence[float] | None = None,
         backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -107,10 +122,8 @@ def icp(points: torch.Tensor, mask: torch.Tensor, model_points: torch.Tensor, R:
     keep = (count.to(points.dtype) * keep_fraction).ceil().long().clamp(min=1)
     residual = torch.full((len(points),), float("inf"), dtype=points.dtype, device=points.device)
     for step in range(iterations):
-        placed = model_points @ R.transpose(1, 2) + T[:, None]
-        # The compiled nearest-point kernel where it runs: no (B, N, S) distance matrix.
-        matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
-        distance = torch.where(mask, (points - matched).norm(dim=-1), inf)  # (B, N)
+        matched, distance = nearest_on_model(points, model_points, R, T, backend)
+        distance = torch.where(mask, distance, inf)
         cut = distance.sort(dim=1).values.gather(1, (keep - 1).clamp(max=points.shape[1] - 1)[:, None])
         trimmed = mask & (distance <= cut)
         pairs = trimmed if gates is None else trimmed & (distance <= gates[step])
@@ -133,9 +146,7 @@ def inlier_share(points: torch.Tensor, mask: torch.Tensor, model_points: torch.T
     Returns:
         (B,) in [0, 1]; 0 for a row without object points.
     """
-    placed = model_points @ R.transpose(1, 2) + T[:, None]
-    matched = placed.gather(1, nearest_index(points, placed, backend)[..., None].expand(-1, -1, 3))
-    near = mask & ((points - matched).norm(dim=-1) <= distance)
+    near = mask & (nearest_on_model(points, model_points, R, T, backend)[1] <= distance)
     return near.sum(dim=1).to(points.dtype) / mask.sum(dim=1).clamp(min=1).to(points.dtype)
 
 
@@ -208,10 +219,10 @@ class IcpRefinement:
         others. Rows start-major as in :meth:`__call__`; arguments as :func:`icp`'s, ``residual`` its output."""
         if self.inlier_distance == 0.0:
             return residual
-        share = inlier_share(points, mask, model_points, R, T, self.inlier_distance)
-        b = len(points) // len(self.starts())
-        best_share = share.view(-1, b).max(dim=0).values.repeat(len(self.starts()))
-        return torch.where(share == best_share, residual, torch.full_like(residual, float("inf")))
+        k = len(self.starts())
+        share = inlier_share(points, mask, model_points, R, T, self.inlier_distance).view(k, -1)
+        best = (share == share.max(dim=0).values).view(-1)
+        return torch.where(best, residual, torch.full_like(residual, float("inf")))
 
     def starts(self) -> tuple[float, ...]:
         """The turns about y (radians) ICP starts from."""

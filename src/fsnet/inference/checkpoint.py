@@ -298,9 +298,10 @@ def test_time_preset(name: str) -> dict[str, Any]:
 
     from fsnet.utils.config import CONFIG_DIR
 
-    if name not in test_time_presets():
+    path = CONFIG_DIR / "test_time" / f"{name}.yaml"
+    if not path.is_file():
         raise KeyError(name)
-    values = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "test_time" / f"{name}.yaml"))
+    values = OmegaConf.to_container(OmegaConf.load(path))
     return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
 
 
